@@ -1,0 +1,10 @@
+# Controller health and adaptation summary at control step `step`.
+
+std_msgs/Header header
+uint64 step
+string controller         # controller kind (adaptive, frozen, fixed, computed_torque, ...)
+float64[] e               # tracking error y - y_m (manipulators: object pose error)
+float64 e_norm            # Euclidean norm of e
+string[] estimate_names   # names of the estimate groups (theta_1, theta_2, ...)
+float64[] estimate_norms  # Euclidean norm of each estimate group
+bool adapting             # false once adaptation is frozen (baseline)
