@@ -1,0 +1,915 @@
+"""Figures, metrics and CSV export of one run (:class:`~ftc_ros.core.result.RunResult`).
+
+:func:`write_report` writes into a folder
+
+* ``outputs.png``   plant outputs y_i against the reference-model outputs y_m,i,
+* ``error.png``     tracking-error norm ||e|| (log scale) with the baselines overlaid,
+* ``states.png``    plant states,
+* ``inputs.png``    commanded (v) and applied (u) input of every actuator,
+* ``estimates.png`` norms of the parameter-estimate groups,
+* ``timing.png``    latency and missed periods (realtime runs only),
+* ``metrics.json``  the metrics of :func:`compute_metrics` (and of every baseline),
+
+and returns the metrics dict. Every time axis marks the failure events (dotted
+vertical lines with a label such as ``u12 stuck -1.0 @ 60 s``) and, for a diverged
+run, the end of the run (red line). Long runs are reduced to at most
+:data:`MAX_POINTS` points per curve with a min/max envelope, so short spikes stay
+visible while a 200 000-step run still plots in a few seconds.
+
+:func:`write_csv` writes the series as one CSV file and :func:`summary_text` turns
+a metrics dict into a few console lines. No ROS imports: this runs anywhere
+numpy and matplotlib do.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from ftc_ros.core.result import STATUS_DIVERGED, STATUS_OK, FailureRecord, RunResult
+
+_LOG = logging.getLogger(__name__)
+
+#: Largest number of points drawn per curve (min/max envelope beyond that).
+MAX_POINTS = 4000
+#: Floor under ||e|| (and other norms) on log axes.
+LOG_FLOOR = 1e-12
+#: Default thresholds (see :func:`compute_metrics`).
+DEFAULT_THRESHOLDS: dict[str, object] = {
+    'recovery': 1e-2,       # ||e|| below this (and staying below) counts as recovered
+    'last_window': 50.0,    # max ||e|| over the final ... s (final half if the run is shorter)
+    'after': None,          # times t for max ||e|| over [t, end]; None: [60] if the run is longer
+}
+#: Names of the figures :func:`write_report` writes (timing only for realtime results).
+FIGURES = ('outputs.png', 'error.png', 'states.png', 'inputs.png', 'estimates.png',
+           'timing.png')
+
+_DPI = 110
+_FAIL_COLOR = '0.35'
+_DIVERGED_COLOR = 'red'
+_MAIN_COLOR = 'C0'
+_MODEL_COLOR = 'C1'
+_NO_VALUE_MODES = ('healthy', 'float')
+_BASELINE_COLORS = ('C1', 'C2', 'C4', 'C5', 'C6', 'C8', 'C9')
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _as_float(x) -> float | None:
+    """Return a finite Python float, or None for None / NaN / inf."""
+    if x is None:
+        return None
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _jsonable(obj):
+    """Recursively convert numpy scalars/arrays to JSON types; non-finite floats to None."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return [_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return _as_float(obj)
+    return obj
+
+
+def _finite_max(a) -> float | None:
+    """Largest finite entry of ``a`` (None if there is none)."""
+    a = np.asarray(a, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(a.max()) if a.size else None
+
+
+def _fmt_num(x: float | None, sig: int = 2) -> str:
+    """Short number for the summary line: 2 significant digits, no exponent below 1e5."""
+    if x is None or not math.isfinite(x):
+        return 'n/a'
+    ax = abs(x)
+    if ax == 0:
+        return '0'
+    if ax >= 1e5 or ax < 1e-3:
+        return f'{x:.{sig - 1}e}'
+    if ax >= 10 ** sig:
+        return f'{x:.0f}'
+    return f'{x:.{sig}g}'
+
+
+def _fmt_threshold(x: float) -> str:
+    """``1e-2`` for powers of ten, else ``%g``."""
+    if x > 0:
+        exp = math.log10(x)
+        if abs(exp - round(exp)) < 1e-9:
+            return f'1e{round(exp)}'
+    return f'{x:g}'
+
+
+def _fmt_t(t: float) -> str:
+    """Time in seconds without trailing zeros (``60``, ``73.2``)."""
+    return f'{t:.6g}'
+
+
+def _fmt_value(v: float) -> str:
+    """Failure value: ``-1.0`` for integral values, else 3 significant digits."""
+    if float(v).is_integer():
+        return f'{v:.1f}'
+    return f'{v:.3g}'
+
+
+def failure_label(f: FailureRecord) -> str:
+    """Short label of a failure event, e.g. ``'u12 stuck -1.0 @ 60 s'``."""
+    parts = [str(f.actuator), str(f.mode)]
+    value = f.applied_value if f.mode == 'lock' else f.value
+    if f.mode not in _NO_VALUE_MODES and _as_float(value) is not None:
+        parts.append(_fmt_value(float(value)))
+    label = ' '.join(parts) + f' @ {_fmt_t(f.t)} s'
+    if f.duration and f.duration > 0:
+        label += f' ({_fmt_t(f.duration)} s)'
+    return label
+
+
+def _sorted_failures(result: RunResult) -> list[FailureRecord]:
+    return sorted(result.failures, key=lambda f: (f.t, f.step))
+
+
+def _names(names: Sequence[str], n: int, prefix: str) -> list[str]:
+    """``names`` if it has ``n`` entries, else ``prefix0 .. prefix{n-1}``."""
+    names = list(names or [])
+    if len(names) == n:
+        return [str(s) for s in names]
+    return [f'{prefix}{i}' for i in range(n)]
+
+
+def _cols(a, k: int) -> np.ndarray:
+    """Return ``a`` as a (k, m) float array (m = 0 when empty / missing)."""
+    a = np.asarray(a if a is not None else np.zeros((k, 0)), dtype=float)
+    if a.ndim == 1:
+        a = a.reshape(-1, 1) if a.size == k else np.zeros((k, 0))
+    if a.shape[0] != k:
+        a = np.zeros((k, 0))
+    return a
+
+
+def envelope(t, y, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Reduce a curve to at most ~``max_points`` samples keeping each bucket's min and max.
+
+    The retained samples are original samples (in time order), so spikes keep
+    their height and position. Non-finite values become NaN (gaps in the line).
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    y = np.where(np.isfinite(y), y, np.nan)
+    n = y.shape[0]
+    if n <= max_points:
+        return t, y
+    nb = max(1, max_points // 2 - 1)
+    w = -(-n // nb)
+    nb = -(-n // w)
+    pad = nb * w - n
+    nan = np.isnan(y)
+    lo = np.concatenate([np.where(nan, np.inf, y), np.full(pad, np.inf)]).reshape(nb, w)
+    hi = np.concatenate([np.where(nan, -np.inf, y), np.full(pad, -np.inf)]).reshape(nb, w)
+    base = np.arange(nb) * w
+    idx = [[0, n - 1], base + lo.argmin(axis=1), base + hi.argmax(axis=1)]
+    if nan.any():   # keep one NaN per bucket that has any, so gaps stay gaps
+        gaps = np.concatenate([nan, np.zeros(pad, dtype=bool)]).reshape(nb, w)
+        has = gaps.any(axis=1)
+        idx.append((base + gaps.argmax(axis=1))[has])
+    idx = np.concatenate(idx)
+    idx = np.unique(np.minimum(idx, n - 1))
+    return t[idx], y[idx]
+
+
+# --------------------------------------------------------------------------- metrics
+
+def _thresholds(thresholds: Mapping[str, object] | None) -> dict[str, object]:
+    th = dict(DEFAULT_THRESHOLDS)
+    if thresholds:
+        th.update(thresholds)
+    return th
+
+
+def _nonfinite_index(result: RunResult) -> int | None:
+    """First step at which any of x, y, e, v, u is non-finite (None if all finite)."""
+    k = result.steps
+    first = None
+    for a in (result.x, result.y, result.e, result.v, result.u):
+        a = _cols(a, k)
+        if a.size == 0:
+            continue
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            first = i if first is None else min(first, i)
+    return first
+
+
+def _failure_metrics(result: RunResult, en: np.ndarray, thr: float) -> list[dict]:
+    t = np.asarray(result.t, dtype=float)
+    k = t.shape[0]
+    dt = float(result.dt)
+    fails = _sorted_failures(result)
+    out = []
+    for j, f in enumerate(fails):
+        i0 = int(np.searchsorted(t, f.t - 0.5 * dt, side='left'))
+        later = [g.t for g in fails[j + 1:] if g.t > f.t + 0.5 * dt]
+        t_next = later[0] if later else None
+        i1 = int(np.searchsorted(t, t_next - 0.5 * dt, side='left')) if later else k
+        rec = {
+            'time': float(f.t), 'step': int(f.step), 'actuator': f.actuator,
+            'index': int(f.index), 'mode': f.mode, 'value': _as_float(f.value),
+            'applied_value': _as_float(f.applied_value), 'source': f.source,
+            'duration': float(f.duration), 'label': failure_label(f),
+            'kind': 'restore' if f.mode == 'healthy' else 'failure',
+            'window_end': float(t_next) if later else (float(t[-1]) if k else None),
+            'peak_error': None, 't_peak': None, 'recovery_time': None, 'recovered': False,
+            'first_return_time': None,
+        }
+        if i0 >= k or i1 <= i0:
+            out.append(rec)
+            continue
+        seg = en[i0:i1]
+        finite = np.isfinite(seg)
+        if finite.any():
+            ip = int(np.argmax(np.where(finite, seg, -np.inf)))
+            rec['peak_error'] = float(seg[ip])
+            rec['t_peak'] = float(t[i0 + ip])
+        if not finite.all():
+            rec['peak_error'] = None            # unbounded in this window
+        above = ~(seg < thr)                    # NaN / inf count as above
+        ends_run = i1 >= k
+        diverged_here = ends_run and result.status == STATUS_DIVERGED
+        # first return: the error is back under the threshold for the first time after
+        # the failure transient took it above (recovery_time: back under for good)
+        if above.any():
+            ia = int(np.flatnonzero(above)[0])
+            below_after = np.flatnonzero(~above[ia:])
+            if below_after.size:
+                rec['first_return_time'] = float(t[i0 + ia + int(below_after[0])] - f.t)
+        else:
+            rec['first_return_time'] = 0.0
+        if not above.any():
+            rec['recovery_time'] = 0.0
+            rec['recovered'] = not diverged_here
+        else:
+            last = int(np.flatnonzero(above)[-1])
+            if last < seg.shape[0] - 1 and not diverged_here:
+                rec['recovery_time'] = float(t[i0 + last + 1] - f.t)
+                rec['recovered'] = True
+        out.append(rec)
+    return out
+
+
+def _timing_metrics(result: RunResult) -> dict | None:
+    timing = result.timing
+    if not timing:
+        return None
+    out: dict[str, object] = {}
+    lat = timing.get('latency_s')
+    if lat is not None:
+        lat = np.asarray(lat, dtype=float).ravel()
+        lat = lat[np.isfinite(lat)] * 1e3
+        if lat.size:
+            out['latency_median_ms'] = float(np.median(lat))
+            out['latency_p99_ms'] = float(np.percentile(lat, 99))
+            out['latency_max_ms'] = float(lat.max())
+            out['latency_mean_ms'] = float(lat.mean())
+        out['latency_samples'] = int(lat.size)
+    missed = timing.get('missed')
+    if missed is not None:
+        missed = np.asarray(missed, dtype=bool).ravel()
+        out['missed_periods'] = int(missed.sum())
+        out['missed_fraction'] = float(missed.mean()) if missed.size else 0.0
+    events = timing.get('watchdog') or []
+    out['watchdog_events'] = len(events)
+    return out
+
+
+def _verdict(m: dict, label: str, thr: float) -> dict:
+    status = m['status']
+    all_finite = m['all_finite']
+    bounded = status == STATUS_OK and all_finite
+    fails = [f for f in m['failures'] if f['kind'] == 'failure']    # restores don't count
+    recovered_all = bool(all(f['recovered'] for f in fails))
+    n_rec = sum(1 for f in fails if f['recovered'])
+    t_end = m['end_time']
+    if status == STATUS_DIVERGED:
+        before = [f for f in fails if f['time'] <= t_end + 1e-9]
+        summary = f'{label}: DIVERGED at t = {_fmt_num(t_end, 4)} s'
+        if before:
+            summary += f' after {before[-1]["actuator"]} {before[-1]["mode"]}'
+    elif status == STATUS_OK and not all_finite:
+        summary = f'{label}: NOT BOUNDED (non-finite values from t = {_fmt_num(t_end, 4)} s)'
+    elif status != STATUS_OK:
+        summary = f'{label}: {status.upper()} at t = {_fmt_num(t_end, 4)} s'
+        if m.get('message'):
+            summary += f' ({m["message"]})'
+    elif not fails:
+        summary = (f'{label}: bounded, no failures (max ||e|| {_fmt_num(m["max_error"])}, '
+                   f'final {_fmt_num(m["final_error"])})')
+    else:
+        peaks = ', '.join(_fmt_num(f['peak_error']) for f in fails)
+        recs = ', '.join(f'{_fmt_num(f["recovery_time"])} s' if f['recovered'] else 'never'
+                         for f in fails)
+        back = f'back under {_fmt_threshold(thr)}' + (' in ' if recovered_all else ': ')
+        summary = (f'{label}: bounded, recovered from {n_rec}/{len(fails)} failures '
+                   f'(peaks {peaks}; {back}{recs})')
+    return {'bounded': bool(bounded), 'recovered_all': recovered_all,
+            'recovered': n_rec, 'failures': len(fails), 'summary': summary}
+
+
+def compute_metrics(result: RunResult, thresholds: Mapping[str, object] | None = None,
+                    *, label: str | None = None) -> dict:
+    """Metrics of one run as a JSON-ready dict (non-finite numbers become None).
+
+    ``thresholds`` may override ``'recovery'`` (||e|| level, default 1e-2),
+    ``'last_window'`` (s, default 50) and ``'after'`` (list of times, default [60]
+    when the run is longer than 60 s). ``label`` names the run in the verdict
+    summary (default: the controller kind).
+    """
+    th = _thresholds(thresholds)
+    thr = float(th['recovery'])
+    t = np.asarray(result.t, dtype=float)
+    k = t.shape[0]
+    en = np.asarray(result.e_norm, dtype=float) if k else np.zeros(0)
+    t0 = float(t[0]) if k else 0.0
+    t_end = float(t[-1]) if k else 0.0
+    duration = (t_end - t0 + float(result.dt)) if k else 0.0
+    bad = _nonfinite_index(result)
+    m: dict[str, object] = {
+        'scenario': result.scenario, 'system': result.system,
+        'controller': result.controller, 'mode': result.mode,
+        'status': result.status, 'message': result.message,
+        'dt': float(result.dt), 'duration': duration, 'steps': int(k),
+        'start_time': t0, 'end_time': float(t[bad]) if bad is not None else t_end,
+        'all_finite': bad is None,
+    }
+    m['failures'] = _failure_metrics(result, en, thr)
+
+    # max ||e|| over the final window (50 s, or the final half if the run is shorter)
+    window = min(float(th['last_window']), 0.5 * duration) if k else 0.0
+    sel = t >= t_end - window + 0.5 * float(result.dt) if window > 0 else np.arange(k) == k - 1
+    m['max_error_last_50s'] = _finite_max(en[sel]) if k else None
+    m['max_error_last_50s_window_s'] = window
+    m['max_error_last_window'] = [float(t[sel][0]) if k else None, t_end]
+
+    after = th['after']
+    if after is None:
+        after = [60.0] if duration > 60.0 else []
+    m['thresholds'] = {'recovery': thr, 'last_window': float(th['last_window']),
+                       'after': [float(a) for a in after]}
+    m['max_error_after'] = {
+        f'{float(a):g}': (_finite_max(en[t >= float(a) - 0.5 * float(result.dt)])
+                          if k and float(a) <= t_end else None)
+        for a in after}
+
+    v = _cols(result.v, k)
+    u = _cols(result.u, k)
+    act = _names(result.actuator_names, v.shape[1], 'a')
+    m['max_abs_v'] = _finite_max(np.abs(v)) if v.size else None
+    m['max_abs_u'] = _finite_max(np.abs(u)) if u.size else None
+    m['max_abs_v_per_actuator'] = {a: _finite_max(np.abs(v[:, i])) for i, a in enumerate(act)}
+    if u.shape[1] == v.shape[1]:
+        m['max_abs_u_per_actuator'] = {a: _finite_max(np.abs(u[:, i]))
+                                       for i, a in enumerate(act)}
+    m['max_error'] = _finite_max(en) if k else None
+    m['final_error'] = _as_float(en[-1]) if k else None
+    fin = en[np.isfinite(en)]
+    m['rms_error'] = float(np.sqrt(np.mean(fin ** 2))) if fin.size else None
+    timing = _timing_metrics(result)
+    if timing is not None:
+        m['timing'] = timing
+    m['verdict'] = _verdict(m, label or result.controller, thr)
+    return _jsonable(m)
+
+
+# --------------------------------------------------------------------------- figures
+
+def _title(result: RunResult, what: str, t_div: float | None) -> tuple[str, str]:
+    title = f'{result.scenario} \u2014 {result.controller} controller: {what}'
+    sub = f'{result.system}, {result.mode}'
+    if t_div is not None:
+        return (f'{title}\nDIVERGED at t = {_fmt_num(t_div, 4)} s ({sub})',
+                _DIVERGED_COLOR)
+    if result.status != STATUS_OK:
+        end = _fmt_num(float(result.t[-1]), 4) if result.steps else '0'
+        return f'{title}\n{result.status} at t = {end} s ({sub})', _DIVERGED_COLOR
+    return f'{title}\n({sub})', 'black'
+
+
+def _end_marker(result: RunResult) -> float | None:
+    """Time of the red end line: the end of a diverged (or non-finite) run."""
+    if result.steps == 0:
+        return None
+    bad = _nonfinite_index(result)
+    if result.status == STATUS_DIVERGED:
+        return float(result.t[bad]) if bad is not None else float(result.t[-1])
+    if bad is not None:
+        return float(result.t[bad])
+    return None
+
+
+def _failure_groups(result: RunResult) -> list[tuple[float, str]]:
+    """(time, label) per distinct failure time (simultaneous labels joined)."""
+    groups: list[tuple[float, list[str]]] = []
+    tol = 0.5 * float(result.dt)
+    for f in _sorted_failures(result):
+        if groups and abs(groups[-1][0] - f.t) <= tol:
+            groups[-1][1].append(failure_label(f))
+        else:
+            groups.append((float(f.t), [failure_label(f)]))
+    return [(tf, '\n'.join(labels)) for tf, labels in groups]
+
+
+def _mark_time_axis(ax, result: RunResult, t_div: float | None, *, labels: bool,
+                    span: tuple[float, float]) -> None:
+    """Dotted failure lines, the red divergence line and (``labels``) their labels on top."""
+    marks = [(tf, text, '0.15') for tf, text in _failure_groups(result)]
+    for tf, _, _ in marks:
+        ax.axvline(tf, color=_FAIL_COLOR, ls=':', lw=1.2, zorder=1)
+    if t_div is not None:
+        ax.axvline(t_div, color=_DIVERGED_COLOR, lw=1.6, zorder=6)
+        marks.append((t_div, 'diverged', _DIVERGED_COLOR))
+    lo, hi = span
+    marks = sorted(m for m in marks if lo <= m[0] <= hi)
+    if not labels or not marks:
+        return
+    # labels on a secondary x axis above the panel (they never cover a curve); marks too
+    # close for their labels side by side share one multi-line label
+    fontsize = 7
+    width_in = ax.figure.get_figwidth() * ax.get_position().width
+    char_frac = 0.62 * fontsize / 72.0 / max(width_in, 1e-3)
+    clusters: list[dict] = []
+    for tm, text, color in marks:
+        lines = text.split('\n')
+        half = 0.5 * char_frac * max(len(line) for line in lines)
+        pos = (tm - lo) / (hi - lo)
+        c = clusters[-1] if clusters else None
+        if c is not None and pos - c['pos'] < c['half'] + half + 0.01:
+            c['times'].append(tm)
+            c['lines'] += lines
+            c['half'] = max(c['half'], half)
+            c['colors'].add(color)
+        else:
+            clusters.append({'pos': pos, 'half': half, 'times': [tm], 'lines': list(lines),
+                             'colors': {color}})
+    ticks, texts, colors = [], [], []
+    for c in clusters:
+        lines = c['lines'] if len(c['lines']) <= 4 else (
+            [*c['lines'][:3], f'(+{len(c["lines"]) - 3} more)'])
+        color = next(iter(c['colors'])) if len(c['colors']) == 1 else '0.15'
+        for j, tm in enumerate(c['times']):
+            ticks.append(tm)
+            texts.append('\n'.join(lines) if j == 0 else '')
+            colors.append(color)
+    sec = ax.secondary_xaxis('top')
+    sec.set_xticks(ticks, labels=texts)
+    sec.tick_params(axis='x', labelsize=fontsize, length=3, pad=1.5)
+    for lab, color in zip(sec.get_xticklabels(), colors, strict=False):
+        lab.set_color(color)
+
+
+def _panels(n: int, *, what: str, result: RunResult, t_div, row_h: float = 1.9):
+    """Figure with ``n`` time-axis panels sharing x; returns (fig, axes)."""
+    n = max(n, 1)
+    ncols = 1 if n <= 5 else (2 if n <= 12 else 3)
+    nrows = -(-n // ncols)
+    width = 10.0 if ncols == 1 else 6.0 * ncols
+    fig = Figure(figsize=(width, 1.3 + row_h * nrows), dpi=_DPI, layout='constrained')
+    grid = fig.subplots(nrows, ncols, sharex=True, squeeze=False)
+    axes = list(grid.flat)
+    for i, ax in enumerate(axes):
+        r = i // ncols
+        if i >= n:
+            ax.set_visible(False)
+            continue
+        last_in_col = (r == nrows - 1) or (i + ncols >= n)
+        if last_in_col:
+            ax.xaxis.set_tick_params(labelbottom=True)
+            ax.set_xlabel('t [s]')
+        ax.grid(True, alpha=0.3)
+    title, color = _title(result, what, t_div)
+    fig.suptitle(title, fontsize=11, color=color)
+    return fig, axes[:n], ncols
+
+
+def _finish_time_axes(axes, ncols: int, result: RunResult, t_div, t_max=None) -> None:
+    t = np.asarray(result.t, dtype=float)
+    lo = float(t[0]) if t.size else 0.0
+    hi = float(t[-1]) if t.size else 1.0
+    if t_max is not None:
+        hi = max(hi, t_max)
+    if hi <= lo:
+        hi = lo + max(float(result.dt), 1e-9)
+    if t_div is not None and t_div >= hi - 0.005 * (hi - lo):
+        hi = t_div + 0.01 * (hi - lo)    # keep the red end line off the axis spine
+    for i, ax in enumerate(axes):
+        ax.set_xlim(lo, hi)
+        _mark_time_axis(ax, result, t_div, labels=i < ncols, span=(lo, hi))
+
+
+def _save(fig: Figure, path: str) -> None:
+    fig.savefig(path, dpi=_DPI)
+
+
+def _no_data(ax, text: str) -> None:
+    ax.text(0.5, 0.5, text, transform=ax.transAxes, ha='center', va='center', color='0.4')
+
+
+def _legend(ax, **kw) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, framealpha=0.85, **kw)
+
+
+def _fig_legend(fig: Figure, ax) -> None:
+    """One legend for the whole figure, below the panels (curves of ``ax`` as examples)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc='outside lower center', ncol=len(handles), fontsize=8,
+                   frameon=False)
+
+
+def plot_outputs(result: RunResult, path: str) -> None:
+    """``outputs.png``: one panel per output channel, y_i and y_m,i against t."""
+    k = result.steps
+    y = _cols(result.y, k)
+    ym = _cols(result.y_m, k)
+    names = _names(result.output_names, y.shape[1], 'y')
+    t_div = _end_marker(result)
+    fig, axes, ncols = _panels(y.shape[1], what='outputs y and reference-model outputs y_m',
+                               result=result, t_div=t_div)
+    if y.shape[1] == 0:
+        _no_data(axes[0], 'no outputs recorded')
+    for i, ax in enumerate(axes[:y.shape[1]]):
+        ax.plot(*envelope(result.t, y[:, i]), color=_MAIN_COLOR, lw=1.4,
+                label='plant output $y_i$')
+        if i < ym.shape[1]:
+            ax.plot(*envelope(result.t, ym[:, i]), color=_MODEL_COLOR, lw=1.2, ls='--',
+                    label='reference-model output $y_{m,i}$')
+        ax.set_ylabel(names[i])
+    _fig_legend(fig, axes[0])
+    _finish_time_axes(axes, ncols, result, t_div)
+    _save(fig, path)
+
+
+def plot_error(result: RunResult, path: str, *, baselines: Mapping[str, RunResult] | None = None,
+               threshold: float = 1e-2) -> None:
+    """``error.png``: ||e|| (log) with dashed baselines and the recovery-threshold line."""
+    t_div = _end_marker(result)
+    fig, axes, ncols = _panels(1, what='tracking-error norm ||e||', result=result, t_div=t_div,
+                               row_h=4.0)
+    ax = axes[0]
+    t_max = None
+    for j, (name, b) in enumerate((baselines or {}).items()):
+        if b.steps == 0:
+            continue
+        en_b = np.clip(np.nan_to_num(b.e_norm, nan=np.nan, posinf=np.nan), LOG_FLOOR, None)
+        b_div = _end_marker(b)
+        lab = f'{name} ({b.controller})' if name != b.controller else name
+        if b_div is not None:
+            lab += f' \u2014 diverged at {_fmt_num(b_div, 4)} s'
+        color = _BASELINE_COLORS[j % len(_BASELINE_COLORS)]
+        ax.plot(*envelope(b.t, en_b), color=color, ls='--', lw=1.1, label=lab, zorder=2)
+        if b_div is not None:
+            finite = np.flatnonzero(np.isfinite(en_b))
+            if finite.size:
+                i = finite[-1]
+                ax.plot([b.t[i]], [en_b[i]], 'x', color=color, ms=8, mew=2, zorder=4)
+        t_max = max(t_max or 0.0, float(b.t[-1]))
+    if result.steps:
+        en = np.clip(np.nan_to_num(result.e_norm, nan=np.nan, posinf=np.nan), LOG_FLOOR, None)
+        ax.plot(*envelope(result.t, en), color='black', lw=1.3,
+                label=f'{result.controller} (this run)', zorder=3)
+    else:
+        _no_data(ax, 'no samples')
+    ax.axhline(threshold, color='0.45', lw=1.0, ls='-.', zorder=1,
+               label=f'recovery threshold {_fmt_threshold(threshold)}')
+    ax.set_yscale('log')
+    ax.set_ylabel('||e||')
+    _legend(ax, loc='best')
+    _finish_time_axes(axes, ncols, result, t_div, t_max)
+    _save(fig, path)
+
+
+def _state_groups(n: int, max_panels: int = 12) -> list[list[int]]:
+    per = max(1, -(-n // max_panels))
+    return [list(range(i, min(n, i + per))) for i in range(0, n, per)]
+
+
+def plot_states(result: RunResult, path: str) -> None:
+    """``states.png``: plant states against t (one panel per state, grouped if many)."""
+    k = result.steps
+    x = _cols(result.x, k)
+    names = _names(result.state_names, x.shape[1], 'x')
+    groups = _state_groups(x.shape[1]) or [[]]
+    t_div = _end_marker(result)
+    fig, axes, ncols = _panels(len(groups), what='plant states x', result=result, t_div=t_div,
+                               row_h=1.7)
+    if x.shape[1] == 0:
+        _no_data(axes[0], 'no states recorded')
+    for ax, g in zip(axes, groups, strict=False):
+        for c, i in enumerate(g):
+            ax.plot(*envelope(result.t, x[:, i]), color=f'C{c}', lw=1.2, label=names[i])
+        if len(g) == 1:
+            ax.set_ylabel(names[g[0]])
+        elif g:
+            _legend(ax, loc='best', ncol=min(len(g), 4))
+    _finish_time_axes(axes, ncols, result, t_div)
+    _save(fig, path)
+
+
+def _failed_spans(result: RunResult, actuator: str, t_end: float) -> list[tuple[float, float]]:
+    """Time intervals during which ``actuator`` is in a failure mode."""
+    spans = []
+    start = None
+    for f in _sorted_failures(result):
+        if f.actuator != actuator:
+            continue
+        if start is not None:
+            spans.append((start, f.t))
+            start = None
+        if f.mode != 'healthy':
+            if f.duration and f.duration > 0:
+                spans.append((f.t, min(f.t + f.duration, t_end)))
+            else:
+                start = f.t
+    if start is not None:
+        spans.append((start, t_end))
+    return [(a, b) for a, b in spans if b > a]
+
+
+def plot_inputs(result: RunResult, path: str) -> None:
+    """``inputs.png``: commanded v and applied u, one panel per actuator."""
+    k = result.steps
+    v = _cols(result.v, k)
+    u = _cols(result.u, k)
+    n = max(v.shape[1], u.shape[1])
+    names = _names(result.actuator_names, n, 'a')
+    t_div = _end_marker(result)
+    t_end = float(result.t[-1]) if k else 0.0
+    fig, axes, ncols = _panels(n, what='actuator inputs (commanded v, applied u)',
+                               result=result, t_div=t_div, row_h=1.6)
+    if n == 0:
+        _no_data(axes[0], 'no actuators recorded')
+    for i, ax in enumerate(axes[:n]):
+        if i < v.shape[1]:
+            ax.plot(*envelope(result.t, v[:, i]), color=_MAIN_COLOR, lw=3.0, alpha=0.5,
+                    label='commanded v')
+        if i < u.shape[1]:
+            ax.plot(*envelope(result.t, u[:, i]), color='black', lw=0.9, label='applied u')
+        for a, b in _failed_spans(result, names[i], t_end):
+            ax.axvspan(a, b, color='C1', alpha=0.12, lw=0, zorder=0)
+        ax.set_ylabel(names[i])
+    if any(_failed_spans(result, a, t_end) for a in names):
+        axes[0].axvspan(0, 0, color='C1', alpha=0.12, lw=0, label='actuator failed')
+    _fig_legend(fig, axes[0])
+    _finish_time_axes(axes, ncols, result, t_div)
+    _save(fig, path)
+
+
+def plot_estimates(result: RunResult, path: str) -> None:
+    """``estimates.png``: norms of the estimate groups (log y when spanning decades)."""
+    k = result.steps
+    est = _cols(result.estimate_norms, k)
+    names = _names(result.estimate_names, est.shape[1], 'est')
+    t_div = _end_marker(result)
+    fig, axes, ncols = _panels(1, what='parameter-estimate norms', result=result, t_div=t_div,
+                               row_h=3.6)
+    ax = axes[0]
+    vals = est[np.isfinite(est)]
+    pos = vals[vals > 0]
+    log = bool(pos.size and pos.max() / pos.min() > 1e3)
+    floor = max(float(pos.min()) * 0.5, LOG_FLOOR) if log else None
+    for i in range(est.shape[1]):
+        yy = np.clip(est[:, i], floor, None) if log else est[:, i]
+        ax.plot(*envelope(result.t, yy), color=f'C{i % 10}', lw=1.3, label=names[i])
+    if est.shape[1] == 0:
+        _no_data(ax, 'no estimates recorded')
+    if log:
+        ax.set_yscale('log')
+    ax.set_ylabel('||estimate||')
+    _legend(ax, loc='best', ncol=min(max(est.shape[1], 1), 4))
+    _finish_time_axes(axes, ncols, result, t_div)
+    _save(fig, path)
+
+
+def plot_timing(result: RunResult, path: str) -> None:
+    """``timing.png``: latency histogram, latency against t and missed periods over time."""
+    timing = result.timing or {}
+    dt = float(result.dt)
+    lat = np.asarray(timing.get('latency_s', []), dtype=float).ravel() * 1e3
+    missed = np.asarray(timing.get('missed', []), dtype=bool).ravel()
+    t0 = float(result.t[0]) if result.steps else 0.0
+
+    def time_base(n: int) -> np.ndarray:
+        if n == result.steps:
+            return np.asarray(result.t, dtype=float)
+        return t0 + np.arange(n) * dt
+
+    t_div = _end_marker(result)
+    fig = Figure(figsize=(10.0, 8.5), dpi=_DPI, layout='constrained')
+    gs = fig.add_gridspec(3, 1, height_ratios=[1.2, 1.0, 1.0])
+    ax_h = fig.add_subplot(gs[0])
+    ax_l = fig.add_subplot(gs[1])
+    ax_m = fig.add_subplot(gs[2], sharex=ax_l)
+    title, color = _title(result, 'control-step timing', t_div)
+    fig.suptitle(title, fontsize=11, color=color)
+
+    fin = lat[np.isfinite(lat)]
+    if fin.size:
+        med, p99, mx = np.median(fin), np.percentile(fin, 99), fin.max()
+        lo = float(fin[fin > 0].min()) if (fin > 0).any() else 0.0
+        if lo > 0 and mx / lo > 20.0:    # long tail: log-spaced bins on a log axis
+            ax_h.hist(fin[fin > 0], bins=np.geomspace(lo, mx, 81), color='C0', alpha=0.8)
+            ax_h.set_xscale('log')
+        else:
+            ax_h.hist(fin, bins=80, color='C0', alpha=0.8)
+        ax_h.set_yscale('log')
+        ax_h.axvline(med, color='C2', lw=1.2, label=f'median {med:.3g} ms')
+        ax_h.axvline(p99, color='C1', lw=1.2, label=f'p99 {p99:.3g} ms')
+        ax_h.axvline(dt * 1e3, color='C3', ls='--', lw=1.2, label=f'period {dt * 1e3:.3g} ms')
+        ax_h.set_title(f'latency: median {med:.3g} ms, p99 {p99:.3g} ms, max {mx:.3g} ms',
+                       fontsize=10)
+        _legend(ax_h, loc='upper right')
+        tl = time_base(lat.size)
+        ax_l.plot(*envelope(tl, np.clip(lat, 1e-6, None)), color='C0', lw=0.9,
+                  label='latency')
+        ax_l.axhline(dt * 1e3, color='C3', ls='--', lw=1.0, label='period')
+        ax_l.set_yscale('log')
+        _legend(ax_l, loc='upper right')
+    else:
+        _no_data(ax_h, 'no latency data')
+        _no_data(ax_l, 'no latency data')
+    ax_h.set_xlabel('latency [ms]')
+    ax_h.set_ylabel('steps')
+    ax_l.set_ylabel('latency [ms]')
+
+    if missed.size:
+        tm = time_base(missed.size)
+        ax_m.plot(*envelope(tm, np.cumsum(missed)), color='C3', lw=1.3,
+                  label=f'missed periods (total {int(missed.sum())}, '
+                        f'{100.0 * missed.mean():.2g} %)')
+        idx = np.flatnonzero(missed)
+        if idx.size:
+            shown = idx if idx.size <= MAX_POINTS else idx[:: -(-idx.size // MAX_POINTS)]
+            ax_m.plot(tm[shown], np.zeros(shown.size), '|', color='C3', ms=8, alpha=0.6)
+    else:
+        _no_data(ax_m, 'no missed-period data')
+    for ev in timing.get('watchdog') or []:
+        te = _as_float(ev.get('t')) if isinstance(ev, Mapping) else None
+        if te is not None:
+            ax_m.axvline(te, color='C4', lw=1.0, alpha=0.7)
+    n_wd = len(timing.get('watchdog') or [])
+    if n_wd:
+        ax_m.plot([], [], color='C4', lw=1.0, label=f'watchdog events ({n_wd})')
+    ax_m.set_ylabel('missed (cumulative)')
+    ax_m.set_xlabel('t [s]')
+    _legend(ax_m, loc='upper left')
+    ax_l.xaxis.set_tick_params(labelbottom=False)
+    for ax in (ax_h, ax_l, ax_m):
+        ax.grid(True, alpha=0.3)
+    _finish_time_axes([ax_l, ax_m], 1, result, t_div)
+    _save(fig, path)
+
+
+# --------------------------------------------------------------------------- entry points
+
+def _has_timing(result: RunResult) -> bool:
+    timing = result.timing
+    return bool(timing) and ('latency_s' in timing or 'missed' in timing)
+
+
+def write_report(result: RunResult, out_dir, *,
+                 baselines: Mapping[str, RunResult] | None = None,
+                 thresholds: Mapping[str, object] | None = None) -> dict:
+    """Write the figures and ``metrics.json`` of ``result`` into ``out_dir``; return the metrics.
+
+    ``baselines`` maps a name (e.g. ``'frozen adaptation'``) to a comparison run of
+    the same scenario: it gets its own metrics under ``metrics['baselines'][name]``
+    and is overlaid (dashed) in ``error.png``. ``thresholds``: see
+    :func:`compute_metrics`. A figure that fails to draw is logged and listed under
+    ``metrics['figure_errors']``; ``metrics.json`` is written regardless.
+    """
+    out_dir = os.fspath(out_dir)
+    os.makedirs(out_dir, exist_ok=True)
+    baselines = dict(baselines or {})
+    th = _thresholds(thresholds)
+    metrics = compute_metrics(result, th)
+    if baselines:
+        metrics['baselines'] = {name: compute_metrics(b, th, label=name)
+                                for name, b in baselines.items()}
+    jobs = [
+        ('outputs.png', lambda p: plot_outputs(result, p)),
+        ('error.png', lambda p: plot_error(result, p, baselines=baselines,
+                                           threshold=float(th['recovery']))),
+        ('states.png', lambda p: plot_states(result, p)),
+        ('inputs.png', lambda p: plot_inputs(result, p)),
+        ('estimates.png', lambda p: plot_estimates(result, p)),
+    ]
+    if _has_timing(result):
+        jobs.append(('timing.png', lambda p: plot_timing(result, p)))
+    figures, errors = [], {}
+    for name, job in jobs:
+        try:
+            job(os.path.join(out_dir, name))
+            figures.append(name)
+        except Exception as exc:  # noqa: BLE001 - a broken figure must not lose the metrics
+            _LOG.exception('report: could not draw %s', name)
+            errors[name] = f'{type(exc).__name__}: {exc}'
+    metrics['figures'] = figures
+    if errors:
+        metrics['figure_errors'] = errors
+    with open(os.path.join(out_dir, 'metrics.json'), 'w', encoding='utf-8') as fh:
+        json.dump(metrics, fh, indent=2, allow_nan=False)
+        fh.write('\n')
+    return metrics
+
+
+def _csv_name(s: str) -> str:
+    return re.sub(r'[\s,;"]+', '_', str(s).strip()) or '_'
+
+
+def write_csv(result: RunResult, path) -> None:
+    """Write all series of ``result`` as one CSV file, one row per control step.
+
+    Header: ``t, x_*, y_*, r_*, y_m_*, e_*, v_<actuator>, u_<actuator>, est_<name>``.
+    """
+    k = result.steps
+    x = _cols(result.x, k)
+    y = _cols(result.y, k)
+    r = _cols(result.r, k)
+    ym = _cols(result.y_m, k)
+    e = _cols(result.e, k)
+    v = _cols(result.v, k)
+    u = _cols(result.u, k)
+    est = _cols(result.estimate_norms, k)
+    out_names = _names(result.output_names, y.shape[1], '')
+    r_names = out_names if r.shape[1] == y.shape[1] else [str(i) for i in range(r.shape[1])]
+    act = _names(result.actuator_names, max(v.shape[1], u.shape[1]), '')
+    header = ['t']
+    header += ['x_' + _csv_name(s) for s in _names(result.state_names, x.shape[1], '')]
+    header += ['y_' + _csv_name(s) for s in out_names]
+    header += ['r_' + _csv_name(s) for s in r_names]
+    header += ['y_m_' + _csv_name(s) for s in _names(result.output_names, ym.shape[1], '')]
+    header += ['e_' + _csv_name(s) for s in _names(result.output_names, e.shape[1], '')]
+    header += ['v_' + _csv_name(s) for s in act[:v.shape[1]]]
+    header += ['u_' + _csv_name(s) for s in act[:u.shape[1]]]
+    header += ['est_' + _csv_name(s) for s in _names(result.estimate_names, est.shape[1], '')]
+    data = np.column_stack([np.asarray(result.t, dtype=float).reshape(k, 1),
+                            x, y, r, ym, e, v, u, est]) if k else np.zeros((0, len(header)))
+    path = os.fspath(path)
+    parent = os.path.dirname(path)
+    if parent:
+        os.makedirs(parent, exist_ok=True)
+    with open(path, 'w', encoding='utf-8', newline='') as fh:
+        csv.writer(fh).writerow(header)
+        if k:
+            np.savetxt(fh, data, delimiter=',', fmt='%.10g')
+
+
+def summary_text(metrics: Mapping[str, object]) -> str:
+    """Return a few console lines: run, verdict, per-failure numbers, timing, baselines."""
+    m = metrics
+    lines = [(f"{m.get('scenario')} [{m.get('system')}, {m.get('controller')}, "
+              f"{m.get('mode')}]: status {m.get('status')}, {m.get('steps')} steps of "
+              f"{_fmt_num(m.get('dt'), 3)} s ({_fmt_num(m.get('duration'), 4)} s)")]
+    verdict = m.get('verdict') or {}
+    lines.append('  verdict: ' + str(verdict.get('summary', '')))
+    if m.get('message'):
+        lines.append(f"  message: {m['message']}")
+    for f in m.get('failures') or []:
+        rec = (f"back under threshold for good after {_fmt_num(f.get('recovery_time'), 3)} s"
+               if f.get('recovered') else 'NOT recovered')
+        lines.append(f"  {f.get('label')}: peak ||e|| {_fmt_num(f.get('peak_error'), 3)} "
+                     f"at t = {_fmt_num(f.get('t_peak'), 4)} s, {rec}")
+    lines.append(f"  max ||e|| over the last {_fmt_num(m.get('max_error_last_50s_window_s'), 3)}"
+                 f" s: {_fmt_num(m.get('max_error_last_50s'), 3)}, final "
+                 f"{_fmt_num(m.get('final_error'), 3)}, rms {_fmt_num(m.get('rms_error'), 3)}; "
+                 f"max |v| {_fmt_num(m.get('max_abs_v'), 3)}, "
+                 f"max |u| {_fmt_num(m.get('max_abs_u'), 3)}")
+    timing = m.get('timing')
+    if timing:
+        lines.append(f"  timing: latency median {_fmt_num(timing.get('latency_median_ms'), 3)} ms,"
+                     f" p99 {_fmt_num(timing.get('latency_p99_ms'), 3)} ms, "
+                     f"max {_fmt_num(timing.get('latency_max_ms'), 3)} ms; "
+                     f"missed {timing.get('missed_periods', 0)} periods; "
+                     f"{timing.get('watchdog_events', 0)} watchdog events")
+    for name, b in (m.get('baselines') or {}).items():
+        lines.append(f"  baseline {(b.get('verdict') or {}).get('summary', name)}")
+    return '\n'.join(lines)
