@@ -38,7 +38,7 @@ class RunResult:
 
     scenario: str                       # scenario name
     system: str                         # 'kamali' or 'cooperating_arms'
-    controller: str                     # controller kind (adaptive, frozen, fixed, computed_torque)
+    controller: str                     # adaptive, frozen, fixed, computed_torque
     dt: float
     t: np.ndarray                       # (K,)
     x: np.ndarray                       # (K, n) plant state

@@ -1,0 +1,229 @@
+"""The actuator layer: commanded v -> applied u, with failures (design.md).
+
+Per actuator j:  u_j = sigma_j * u_bar_j + (1 - sigma_j) * k_j * v_j, clipped to
+[lower_j, upper_j]. Modes (``ftc_msgs/FailureEvent.MODE_*``):
+
+=====================  =====  ===========================================
+mode                   sigma  u_bar / k
+=====================  =====  ===========================================
+HEALTHY                0      k = 1
+STUCK                  1      u_bar = value          (Kamali 2017, eq. (5))
+LOCK_IN_PLACE          1      u_bar = u_j applied at the step before failure
+FLOAT                  1      u_bar = 0
+HARD_OVER              1      u_bar = upper limit (value >= 0) or lower limit
+LOSS_OF_EFFECTIVENESS  0      k = value, 0 < value < 1
+=====================  =====  ===========================================
+
+Failures live in an event table; event e takes effect at the first step k
+with t_k >= its start time, and, with a finite duration, is repaired
+(HEALTHY) at the first step at or after start + duration. Repairs and finite
+durations are offered for experiments but leave the papers' proofs, which
+assume finitely many failures and none repaired.
+
+The per-step function :func:`actuator_step` is what the failure-injector node
+and the offline engine both call.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List, Optional, Sequence
+
+import numpy as np
+
+from .jit import njit
+from .timebase import first_step_at_or_after
+
+HEALTHY, STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER, LOSS_OF_EFFECTIVENESS = range(6)
+
+MODE_NAMES = ['healthy', 'stuck', 'lock', 'float', 'hardover', 'loe']
+MODE_ALIASES = {
+    'healthy': HEALTHY, 'stuck': STUCK, 'lock': LOCK_IN_PLACE, 'lock_in_place': LOCK_IN_PLACE,
+    'float': FLOAT, 'hardover': HARD_OVER, 'hard_over': HARD_OVER, 'loe': LOSS_OF_EFFECTIVENESS,
+    'loss_of_effectiveness': LOSS_OF_EFFECTIVENESS,
+}
+#: modes in which the actuator no longer follows the command (sigma = 1)
+FAILED_MODES = (STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER)
+
+SOURCE_SCHEDULE, SOURCE_SERVICE, SOURCE_WATCHDOG, SOURCE_EXPIRED = range(4)
+SOURCE_NAMES = ['schedule', 'service', 'watchdog', 'expired']
+
+EV_PENDING, EV_ACTIVE, EV_DONE, EV_CANCELLED = range(4)
+
+
+def mode_from_name(name: str) -> int:
+    """Mode constant for a mode name; ValueError naming the allowed names."""
+    try:
+        return MODE_ALIASES[str(name).lower()]
+    except KeyError:
+        raise ValueError(f'mode: expected one of {", ".join(MODE_NAMES)}, found {name!r}')
+
+
+@njit
+def actuator_step(k, v, lower, upper, mode, ubar, eff, since_k, owner, last_u,
+                  ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired, u):
+    """Apply the events due at step k, then the actuator law. Returns #events fired.
+
+    ``fired`` receives the indices of the events that changed a mode at this
+    step (activations, then expiries written as -(index + 1)).
+    """
+    nf = 0
+    # expiries first: an actuator repaired at k can fail again at k
+    for e in range(n_ev):
+        if ev_state[e] == 1 and ev_end[e] >= 0 and ev_end[e] <= k:
+            ev_state[e] = 2
+            j = ev_act[e]
+            if owner[j] == e:
+                mode[j] = 0
+                ubar[j] = 0.0
+                eff[j] = 1.0
+                since_k[j] = k
+                owner[j] = -1
+                if nf < fired.shape[0]:
+                    fired[nf] = -(e + 1)
+                nf += 1
+    for e in range(n_ev):
+        if ev_state[e] == 0 and ev_k[e] <= k:
+            j = ev_act[e]
+            m = ev_mode[e]
+            mode[j] = m
+            eff[j] = 1.0
+            ubar[j] = 0.0
+            if m == 1:
+                ubar[j] = ev_val[e]
+            elif m == 2:
+                ubar[j] = last_u[j]
+            elif m == 4:
+                ubar[j] = upper[j] if ev_val[e] >= 0.0 else lower[j]
+            elif m == 5:
+                eff[j] = ev_val[e]
+            since_k[j] = k
+            if m == 0:
+                owner[j] = -1
+                ev_state[e] = 2
+            else:
+                owner[j] = e
+                ev_state[e] = 1
+                if ev_end[e] >= 0 and ev_end[e] <= k:
+                    ev_state[e] = 2
+            if nf < fired.shape[0]:
+                fired[nf] = e
+            nf += 1
+    for j in range(v.shape[0]):
+        m = mode[j]
+        if m == 1 or m == 2 or m == 3 or m == 4:
+            val = ubar[j]
+        else:
+            val = eff[j] * v[j]
+        if val < lower[j]:
+            val = lower[j]
+        elif val > upper[j]:
+            val = upper[j]
+        u[j] = val
+        last_u[j] = val
+    return nf
+
+
+@dataclass
+class FailureSpec:
+    """A failure to apply: actuator index, mode, value, start time, duration (0 = permanent)."""
+
+    actuator: int
+    mode: int
+    value: float = 0.0
+    start_time: float = 0.0
+    duration: float = 0.0
+    source: int = SOURCE_SCHEDULE
+
+
+class ActuatorLayer:
+    """N actuators with limits, modes and an event table (the failure injector's state)."""
+
+    def __init__(self, names: Sequence[str], groups: Sequence[int], lower, upper, dt_ns: int,
+                 capacity: int = 64):
+        self.names = list(names)
+        self.groups = np.asarray(groups, dtype=np.int64)
+        self.N = len(self.names)
+        self.lower = np.asarray(lower, dtype=float).copy()
+        self.upper = np.asarray(upper, dtype=float).copy()
+        self.dt_ns = int(dt_ns)
+        self.mode = np.zeros(self.N, dtype=np.int64)
+        self.ubar = np.zeros(self.N)
+        self.eff = np.ones(self.N)
+        self.since_k = np.zeros(self.N, dtype=np.int64)
+        self.owner = -np.ones(self.N, dtype=np.int64)
+        self.last_u = np.zeros(self.N)
+        self._alloc(capacity)
+        self.n_ev = 0
+        self.specs: List[FailureSpec] = []
+        self.fired = np.zeros(4 * self.N + 8, dtype=np.int64)
+        self.k = 0
+
+    def _alloc(self, cap: int) -> None:
+        old = getattr(self, 'ev_k', None)
+        n = getattr(self, 'n_ev', 0)
+        new = {
+            'ev_k': np.zeros(cap, dtype=np.int64), 'ev_end': -np.ones(cap, dtype=np.int64),
+            'ev_act': np.zeros(cap, dtype=np.int64), 'ev_mode': np.zeros(cap, dtype=np.int64),
+            'ev_val': np.zeros(cap), 'ev_state': np.zeros(cap, dtype=np.int64),
+        }
+        if old is not None:
+            for key, arr in new.items():
+                arr[:n] = getattr(self, key)[:n]
+        for key, arr in new.items():
+            setattr(self, key, arr)
+
+    def index_of(self, name: str) -> int:
+        """Actuator index for a name; ValueError listing the names."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ValueError(f'actuator: expected one of {", ".join(self.names)}, found {name!r}')
+
+    def schedule(self, spec: FailureSpec) -> int:
+        """Add a failure event; returns its event index."""
+        if self.n_ev >= self.ev_k.shape[0]:
+            self._alloc(2 * self.ev_k.shape[0])
+        e = self.n_ev
+        k0 = first_step_at_or_after(spec.start_time, self.dt_ns)
+        self.ev_k[e] = k0
+        self.ev_end[e] = (first_step_at_or_after(spec.start_time + spec.duration, self.dt_ns)
+                          if spec.duration > 0 else -1)
+        self.ev_act[e] = spec.actuator
+        self.ev_mode[e] = spec.mode
+        self.ev_val[e] = spec.value
+        self.ev_state[e] = EV_PENDING
+        self.specs.append(spec)
+        self.n_ev += 1
+        return e
+
+    def step(self, v, u: Optional[np.ndarray] = None) -> np.ndarray:
+        """Per-step function: events due at step k, then u = actuator law(v)."""
+        if u is None:
+            u = np.empty(self.N)
+        self.n_fired = actuator_step(
+            self.k, np.asarray(v, dtype=float), self.lower, self.upper, self.mode, self.ubar,
+            self.eff, self.since_k, self.owner, self.last_u, self.ev_k, self.ev_end,
+            self.ev_act, self.ev_mode, self.ev_val, self.ev_state, self.n_ev, self.fired, u)
+        self.k += 1
+        return u
+
+    def fired_events(self) -> List[int]:
+        """Event indices fired at the last step (negative = -(e+1) for an expiry)."""
+        return [int(e) for e in self.fired[:min(self.n_fired, self.fired.shape[0])]]
+
+    def pattern_after(self, actuator: int, mode: int, value: float):
+        """(modes, eff) once the current, the pending and one more failure are all applied.
+
+        Pending events (scheduled, not yet in effect) count: the controller will face
+        them too, so a failure is judged against the set it will join.
+        """
+        modes = self.mode.copy()
+        eff = self.eff.copy()
+        for e in range(self.n_ev):
+            if self.ev_state[e] == EV_PENDING:
+                j = int(self.ev_act[e])
+                modes[j] = self.ev_mode[e]
+                eff[j] = self.ev_val[e] if self.ev_mode[e] == LOSS_OF_EFFECTIVENESS else 1.0
+        modes[actuator] = mode
+        eff[actuator] = value if mode == LOSS_OF_EFFECTIVENESS else 1.0
+        return modes, eff

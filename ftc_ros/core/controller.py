@@ -1,0 +1,274 @@
+"""Robust adaptive failure-compensating MRAC of Kamali, Sheikholeslam, Askari 2017.
+
+Controller structure, eq. (37), with the SDU parameterisation of eq. (35)-(36):
+
+    v_oi(t) = theta_i^T omega_i(t) - k_Ii sign(e_i) integral_0^t |e_i| dtau,   i = M .. 1
+    omega_i = [e^T, x_1^T, x_2^T, r^T, 1, v_o(i+1), ..., v_oM]^T               (eq. (36))
+    x_1 = H_M(s)[v_o],  x_2 = H_M(s)[y]                                            (eq. (14))
+    H_M(s) = [I, sI, ..., s^(nu0-2) I]^T / Lambda(s)
+
+update laws, eq. (43):
+
+    theta_i' = -sign(d_ai) Gamma_i e_i omega_i,      k_Ii = gamma_Ii sign(d_ai)
+
+and equal control within a group, eq. (8): every actuator of group i gets v_oi.
+
+Order within a step (design.md): v_oM first (omega_M holds no v), then
+v_o(M-1) with the same instant's v_oM, ... down to v_o1. Then the estimates
+advance by forward Euler over [t_k, t_k + dt] with e_k, omega_k held, the
+integral of |e| likewise, and the filters H_M(s) by their exact zero-order-hold
+discretisation with v_o,k and y_k held.
+
+Choices where the paper is silent or the extraction garbled (docs/kamali2017.md):
+* robust term: ``abs`` (default) uses integral |e_i| -- the reading that makes
+  the Lyapunov term of eq. (44) cancel; ``signed`` uses integral e_i; ``none``.
+* x_2 filters y (eq. (14)); e replaces y only as the first regressor block.
+* initial estimates: ``zero`` (default) or ``nominal`` (model matching of the
+  delay-free, failure-free plant, see :func:`nominal_matching`).
+
+The same kernel serves the baselines: adaptation frozen from step
+``freeze_k`` on, and the fixed nominal model-matching law of eq. (14) with
+K_3 = 0 (``use_y`` puts y in place of e, no robust term, no adaptation).
+"""
+from __future__ import annotations
+
+from typing import List, Optional
+
+import numpy as np
+import scipy.linalg
+
+from .jit import njit
+
+ROBUST_NONE, ROBUST_ABS, ROBUST_SIGNED = 0, 1, 2
+ROBUST_NAMES = {'none': ROBUST_NONE, 'abs': ROBUST_ABS, 'signed': ROBUST_SIGNED}
+
+
+@njit
+def kamali_step(k, dt, y, ym, r, zv, zy, phi, gam, theta, offs, integ, sign_d, gamma,
+                gamma_i, robust, boundary, adapt_until, use_y, x2_e, groups, w, vo, v):
+    """One control step of eq. (35)-(37), (43). Writes vo (M) and v (N); advances states.
+
+    zv, zy: (M, nf) filter states of H_M(s) for v_o and y; theta: flat estimates,
+    row i at offs[i]:offs[i+1]; integ: (M,) integral of |e| (or e); w: work (P+M).
+    """
+    M = y.shape[0]
+    nf = zv.shape[1]
+    Mr = r.shape[0]
+    # base regressor [e or y, x1, x2, r, 1]
+    p = 0
+    for i in range(M):
+        w[p] = y[i] if use_y else y[i] - ym[i]
+        p += 1
+    for q in range(nf):
+        for i in range(M):
+            w[p] = zv[i, q]
+            p += 1
+    for q in range(nf):
+        for i in range(M):
+            w[p] = zy[i, q]
+            p += 1
+    for i in range(Mr):
+        w[p] = r[i]
+        p += 1
+    w[p] = 1.0
+    P = p + 1
+    adapting = k < adapt_until
+    # v_oM first, then down to v_o1 (eq. (36): row i uses v_o(i+1..M) of this instant)
+    for ii in range(M):
+        i = M - 1 - ii
+        o = offs[i]
+        acc = 0.0
+        for c in range(P):
+            acc += theta[o + c] * w[c]
+        for c in range(i + 1, M):
+            acc += theta[o + P + (c - i - 1)] * vo[c]
+        e_i = y[i] - ym[i]
+        if robust != 0:
+            if boundary > 0.0:
+                s = e_i / boundary
+                s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
+            else:
+                s = 1.0 if e_i > 0.0 else (-1.0 if e_i < 0.0 else 0.0)
+            acc -= gamma_i[i] * sign_d[i] * s * integ[i]
+        vo[i] = acc
+    for j in range(groups.shape[0]):
+        v[j] = vo[groups[j]]
+    if adapting:
+        for i in range(M):
+            e_i = y[i] - ym[i]
+            g = -dt * sign_d[i] * gamma[i] * e_i
+            o = offs[i]
+            for c in range(P):
+                theta[o + c] += g * w[c]
+            for c in range(i + 1, M):
+                theta[o + P + (c - i - 1)] += g * vo[c]
+            if robust == 1:
+                integ[i] += dt * abs(e_i)
+            elif robust == 2:
+                integ[i] += dt * e_i
+    # filters: exact ZOH step of the controllable canonical form of 1/Lambda(s)
+    tmp = np.empty(nf)
+    for i in range(M):
+        for a in range(nf):
+            acc = gam[a] * vo[i]
+            for b in range(nf):
+                acc += phi[a, b] * zv[i, b]
+            tmp[a] = acc
+        for a in range(nf):
+            zv[i, a] = tmp[a]
+        yin = y[i] - ym[i] if x2_e else y[i]
+        for a in range(nf):
+            acc = gam[a] * yin
+            for b in range(nf):
+                acc += phi[a, b] * zy[i, b]
+            tmp[a] = acc
+        for a in range(nf):
+            zy[i, a] = tmp[a]
+    return adapting
+
+
+def filter_realisation(lam):
+    """Companion form of 1/Lambda(s): z' = F z + g u, z = [w, w', ..., w^(nf-1)].
+
+    With Lambda(s) w = u, the outputs s^q / Lambda(s) u = z_q, q = 0 .. nf-1,
+    are the entries of H_M(s) u (eq. (14)).
+    """
+    lam = np.asarray(lam, dtype=float)
+    lam = lam / lam[0]
+    nf = lam.shape[0] - 1
+    F = np.zeros((nf, nf))
+    F[:-1, 1:] = np.eye(nf - 1)
+    F[-1, :] = -lam[1:][::-1]
+    g = np.zeros(nf)
+    g[-1] = 1.0
+    return F, g
+
+
+def zoh(F, g, dt):
+    """Exact zero-order-hold discretisation (phi, gam) of z' = F z + g u."""
+    nf = F.shape[0]
+    big = np.zeros((nf + 1, nf + 1))
+    big[:nf, :nf] = F * dt
+    big[:nf, nf] = g * dt
+    ex = scipy.linalg.expm(big)
+    return np.ascontiguousarray(ex[:nf, :nf]), np.ascontiguousarray(ex[:nf, nf])
+
+
+def regressor_size(M: int, nf: int, Mr: int) -> int:
+    """Length P of the base regressor [e, x1, x2, r, 1]."""
+    return M + 2 * M * nf + Mr + 1
+
+
+def nominal_matching(A, Ba, C, lam, a_m, samples: int = 64):
+    """Plant-model matching gains of eq. (14)/(17) for the delay-free plant (A, B_a, C).
+
+    Solves I - K1^T H(s) - (K2^T H(s) + K_e) G(s) = K_r W_m(s)^-1 G(s) with
+    K_r = K_pa^-1 (K_pa = C B_a) in least squares over sample points s on a
+    contour in the right half plane. Returns (Ke (M,M), K1 (M, M nf),
+    K2 (M, M nf), Kr (M,M), residual). A small residual means exact matching.
+    """
+    A = np.asarray(A, float)
+    Ba = np.asarray(Ba, float)
+    C = np.asarray(C, float)
+    M = C.shape[0]
+    n = A.shape[0]
+    lam = np.asarray(lam, float) / lam[0]
+    nf = lam.shape[0] - 1
+    Kpa = C @ Ba
+    Kr = np.linalg.inv(Kpa)
+    rows = []
+    rhs = []
+    s_pts = 0.5 + 2.0 * np.exp(1j * np.linspace(-np.pi / 2, np.pi / 2, samples))
+    for s in s_pts:
+        G = C @ np.linalg.solve(s * np.eye(n) - A, Ba)
+        L = np.polyval(lam, s)
+        S = np.vstack([s ** q * np.eye(M) for q in range(nf)])  # (M nf, M)
+        Wm_inv = np.diag(s + np.asarray(a_m, float))
+        R = L * np.eye(M) - Kr @ (L * Wm_inv @ G)   # = K1^T S + K2^T S G + L Ke G
+        # unknown row vector per output i: [K1_i (M nf), K2_i (M nf), Ke_i (M)]
+        Phi = np.hstack([S.T, (S @ G).T, L * G.T])  # (M, 2 M nf + M) acting on column form
+        rows.append(Phi)
+        rhs.append(R.T)
+    Phi = np.vstack(rows)
+    R = np.vstack(rhs)
+    Phi_r = np.vstack([Phi.real, Phi.imag])
+    R_r = np.vstack([R.real, R.imag])
+    X, *_ = np.linalg.lstsq(Phi_r, R_r, rcond=None)   # (2 M nf + M, M), column i = row i
+    resid = float(np.linalg.norm(Phi_r @ X - R_r) / max(1.0, np.linalg.norm(R_r)))
+    K1 = X[:M * nf].T
+    K2 = X[M * nf:2 * M * nf].T
+    Ke = X[2 * M * nf:].T
+    return Ke, K1, K2, Kr, resid
+
+
+class KamaliController:
+    """Estimates, filters and gains of eq. (35)-(37), (43); :meth:`step` is the per-step call."""
+
+    def __init__(self, M: int, groups, Mr: int, lam, gamma, gamma_i, sign_d, dt_ns: int,
+                 robust: str = 'abs', kind: str = 'adaptive', freeze_time: float = 0.0,
+                 theta0: Optional[np.ndarray] = None, boundary: float = 0.0):
+        self.M = int(M)
+        self.groups = np.asarray(groups, dtype=np.int64)
+        self.Mr = int(Mr)
+        self.dt_ns = int(dt_ns)
+        self.dt = self.dt_ns / 1e9
+        F, g = filter_realisation(lam)
+        self.nf = F.shape[0]
+        self.phi, self.gam = zoh(F, g, self.dt)
+        self.P = regressor_size(self.M, self.nf, self.Mr)
+        sizes = [self.P + (self.M - 1 - i) for i in range(self.M)]
+        self.offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.theta = np.zeros(int(self.offs[-1]))
+        if theta0 is not None:
+            self.theta[:] = theta0
+        self.zv = np.zeros((self.M, self.nf))
+        self.zy = np.zeros((self.M, self.nf))
+        self.integ = np.zeros(self.M)
+        self.sign_d = np.asarray(sign_d, dtype=float)
+        self.gamma = np.asarray(gamma, dtype=float)
+        self.gamma_i = np.asarray(gamma_i, dtype=float)
+        self.kind = kind
+        self.robust = ROBUST_NAMES[robust] if kind != 'fixed' else ROBUST_NONE
+        self.use_y = kind == 'fixed'
+        self.x2_e = False
+        self.boundary = float(boundary)
+        big = np.iinfo(np.int64).max
+        if kind == 'adaptive':
+            self.adapt_until = big
+        elif kind == 'frozen':
+            self.adapt_until = int(-((-round(freeze_time * 1e9)) // self.dt_ns))
+        else:
+            self.adapt_until = 0
+        self.w = np.zeros(self.P + self.M)
+        self.vo = np.zeros(self.M)
+        self.k = 0
+
+    @property
+    def estimate_names(self) -> List[str]:
+        """Names of the estimate groups reported in ControllerStatus."""
+        return [f'theta_{i + 1}' for i in range(self.M)] + ['robust_integral']
+
+    def estimate_norms(self) -> np.ndarray:
+        """||theta_i|| for each row and ||integral|e||| ."""
+        out = [np.linalg.norm(self.theta[self.offs[i]:self.offs[i + 1]]) for i in range(self.M)]
+        return np.array(out + [np.linalg.norm(self.integ)])
+
+    def set_nominal(self, Ke, K1, K2, Kr) -> None:
+        """Load model-matching gains (rows of [K_e, K_1, K_2, K_r, 0]) into theta."""
+        for i in range(self.M):
+            o = self.offs[i]
+            row = np.concatenate([Ke[i], K1[i], K2[i], Kr[i], [0.0]])
+            self.theta[o:o + self.P] = row
+
+    def step(self, y, ym, r, v: Optional[np.ndarray] = None) -> np.ndarray:
+        """Per-step function: command v_k (N) from y_k, y_m,k, r_k; advances the states."""
+        if v is None:
+            v = np.empty(self.groups.shape[0])
+        kamali_step(self.k, self.dt, np.asarray(y, dtype=float), np.asarray(ym, dtype=float),
+                    np.asarray(r, dtype=float), self.zv, self.zy, self.phi, self.gam,
+                    self.theta, self.offs, self.integ, self.sign_d, self.gamma, self.gamma_i,
+                    self.robust, self.boundary, self.adapt_until, self.use_y, self.x2_e,
+                    self.groups, self.w,
+                    self.vo, v)
+        self.k += 1
+        return v

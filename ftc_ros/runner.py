@@ -1,0 +1,46 @@
+"""Offline runs written out like graph runs: a rosbag2/MCAP bag and a report."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict
+
+from .core.result import RunResult
+
+
+def run_offline_any(scn, kind=None, duration=None) -> RunResult:
+    """Offline run of a Kamali or cooperating-arms scenario."""
+    if getattr(scn, 'system', 'kamali') == 'cooperating_arms':
+        from .core.arms_engine import run_offline
+    else:
+        from .core.engine import run_offline
+    return run_offline(scn, kind=kind, duration=duration)
+
+
+BASELINE_LABELS = {'frozen': 'frozen adaptation', 'fixed': 'fixed model matching',
+                   'computed_torque': 'computed torque'}
+
+
+def run_baselines(scn) -> Dict[str, RunResult]:
+    """The scenario's configured baselines (``report.baselines``), run offline."""
+    out = {}
+    for kind in getattr(scn, 'baselines', []) or []:
+        out[BASELINE_LABELS.get(kind, kind)] = run_offline_any(scn, kind=kind)
+    return out
+
+
+def write_run(result: RunResult, scn, out: Path, baselines=None) -> dict:
+    """Bag to ``out/bag``, report to ``out/report``; returns the metrics."""
+    from .bag import provenance_info, write_result
+    from .report import write_report
+    out = Path(out)
+    write_result(result, out / 'bag', scenario_text=scn.text, provenance=provenance_info(),
+                 compression='zstd')
+    return write_report(result, out / 'report', baselines=baselines or None,
+                        thresholds={'recovery': scn.recovery_threshold})
+
+
+def run_offline_to(scn, out: Path, baselines: bool = True) -> dict:
+    """``ftc-ros run --mode offline``: main run + baselines, bag and report."""
+    res = run_offline_any(scn)
+    base = run_baselines(scn) if baselines else {}
+    return write_run(res, scn, out, base)

@@ -1,0 +1,80 @@
+"""Shared test fixtures: ROS isolation, the repo's paths, helper processes."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / 'config'
+KAMALI = CONFIG / 'kamali2017.yaml'
+
+# Every test process talks only to itself: loopback discovery and its own domain.
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(110 + os.getpid() % 100))
+os.environ.setdefault('MPLBACKEND', 'Agg')
+
+
+@pytest.fixture
+def domain_id(request) -> int:
+    """A ROS_DOMAIN_ID of this test's own (set in os.environ for child processes)."""
+    did = 1 + (abs(hash(request.node.nodeid)) + os.getpid()) % 100
+    old = os.environ.get('ROS_DOMAIN_ID')
+    os.environ['ROS_DOMAIN_ID'] = str(did)
+    yield did
+    if old is None:
+        os.environ.pop('ROS_DOMAIN_ID', None)
+    else:
+        os.environ['ROS_DOMAIN_ID'] = old
+
+
+class Procs:
+    """Processes a test starts; all are stopped (SIGINT, then SIGKILL) at teardown."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.items = []
+
+    def start(self, args, name='proc', env=None):
+        log = self.tmp / f'{name}.log'
+        fh = open(log, 'w')
+        p = subprocess.Popen([str(a) for a in args], stdout=fh, stderr=subprocess.STDOUT,
+                             env={**os.environ, **(env or {})}, start_new_session=True)
+        p.log = log
+        self.items.append(p)
+        return p
+
+    def stop_all(self):
+        for p in self.items:
+            if p.poll() is None:
+                p.send_signal(2)
+        t_end = time.monotonic() + 10
+        for p in self.items:
+            try:
+                p.wait(max(0.1, t_end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+@pytest.fixture
+def procs(tmp_path):
+    """Start helper processes; every one is cleaned up after the test."""
+    ps = Procs(tmp_path)
+    yield ps
+    ps.stop_all()
+
+
+def node_exe(name: str) -> str:
+    """A node executable resolved as `ros2 run ftc_ros NAME` does."""
+    from ament_index_python import get_package_prefix
+    return str(Path(get_package_prefix('ftc_ros')) / 'lib' / 'ftc_ros' / name)
+
+
+def python() -> str:
+    """The interpreter running the tests."""
+    return sys.executable
