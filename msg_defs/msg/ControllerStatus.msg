@@ -8,3 +8,9 @@ float64 e_norm            # Euclidean norm of e
 string[] estimate_names   # names of the estimate groups (theta_1, theta_2, ...)
 float64[] estimate_norms  # Euclidean norm of each estimate group
 bool adapting             # false once adaptation is frozen (baseline)
+
+# Controller status codes (field `status`).
+uint8 STATUS_OK=0
+uint8 STATUS_BAD_INPUT=1  # an input message had the wrong length or a non-finite entry
+uint8 status
+string message            # why, when status is not STATUS_OK

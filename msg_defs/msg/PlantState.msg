@@ -5,6 +5,7 @@
 uint8 STATUS_RUNNING=0    # nominal
 uint8 STATUS_DIVERGED=1   # state non-finite or beyond the configured bound; the run ends
 uint8 STATUS_FINISHED=2   # the configured duration is reached; the run ends
+uint8 STATUS_ERROR=3      # the run ended for another reason (bad input, no command; see /diagnostics)
 
 std_msgs/Header header
 uint64 step               # k, the control step this state belongs to

@@ -1,0 +1,261 @@
+"""The ``ftc-ros`` command line (design.md, "The command line").
+
+    ftc-ros run SCENARIO.yaml [--mode offline|lockstep|realtime] [--duration S] [--out DIR]
+                              [--set KEY=VALUE ...] [--force] [--no-baselines]
+    ftc-ros check SCENARIO.yaml [--set KEY=VALUE ...]
+    ftc-ros inject --actuator NAME --mode stuck|lock|float|hardover|loe [--value V] [--at T]
+                   [--duration S] [--force]
+    ftc-ros clear [--actuator NAME]
+    ftc-ros actuators
+    ftc-ros replay BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
+    ftc-ros report BAG [--out DIR] [--csv]
+    ftc-ros bag repair BAG
+    ftc-ros demo [--out DIR]        the README's main job
+
+ROS arguments (``--ros-args ...``) are removed before parsing.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_NOT_BUILT = 3
+
+
+def strip_ros_args(argv: List[str]) -> List[str]:
+    """Remove ``--ros-args ... [--]`` sections (rclpy.utilities.remove_ros_args when present)."""
+    try:
+        from rclpy.utilities import remove_ros_args
+        return list(remove_ros_args(argv))
+    except ImportError:  # pragma: no cover - rclpy is always installed with ftc_ros
+        out, skip = [], False
+        for a in argv:
+            if a == '--ros-args':
+                skip = True
+            elif skip and a == '--':
+                skip = False
+            elif not skip:
+                out.append(a)
+        return out
+
+
+def _not_built(what: str, issue: str) -> int:
+    print(f'ftc-ros: {what} is not built yet ({issue}); nothing was done.', file=sys.stderr)
+    return EXIT_NOT_BUILT
+
+
+def _load(path: str, sets: Optional[List[str]]):
+    from .scenario import load_any_scenario
+    return load_any_scenario(path, sets or [])
+
+
+def _prepare_out(out: Optional[str], name: str) -> Path:
+    if out is None:
+        out = str(Path('out') / f'{name}-{time.strftime("%Y%m%d-%H%M%S")}')
+    p = Path(out)
+    if (p / 'bag').exists() or (p / 'report').exists():
+        raise FileExistsError(f'--out: {p} already holds a bag or report; choose a new directory '
+                              f'(nothing was overwritten)')
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def cmd_check(args) -> int:
+    """Validate a scenario and the papers' assumptions for it."""
+    scn = _load(args.scenario, args.set)
+    from .checks import check_any
+    rep = check_any(scn)
+    print(rep.text())
+    return EXIT_OK if rep.ok else EXIT_FAILED
+
+
+def cmd_run(args) -> int:
+    """Run a scenario offline, or through the node graph (lockstep / realtime)."""
+    scn = _load(args.scenario, args.set)
+    from .checks import check_any
+    rep = check_any(scn)
+    if not rep.ok:
+        print(rep.text(), file=sys.stderr)
+        if not args.force:
+            print('ftc-ros run: refused: the scenario violates the assumptions above '
+                  '(--force runs it anyway)', file=sys.stderr)
+            return EXIT_FAILED
+    if args.duration is not None:
+        scn = scn.with_params({'scenario.duration': float(args.duration)})
+    out = _prepare_out(args.out, scn.name)
+    if args.mode == 'offline':
+        from .runner import run_offline_to
+        metrics = run_offline_to(scn, out, baselines=not args.no_baselines)
+    else:
+        try:
+            from .launch import run_graph
+        except ImportError:
+            return _not_built(f'--mode {args.mode}', 'issue 4: the ROS 2 node set')
+        metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
+                            inject=args.inject_at, baselines=not args.no_baselines)
+    from .report import summary_text
+    print(summary_text(metrics))
+    print(f'bag:    {out / "bag"}\nreport: {out / "report"}')
+    return EXIT_OK if metrics.get('status') == 'ok' else EXIT_FAILED
+
+
+def cmd_report(args) -> int:
+    """Figures and metrics from any bag ftc_ros wrote."""
+    from .bag import read_result
+    from .report import summary_text, write_csv, write_report
+    res = read_result(args.bag)
+    out = Path(args.out) if args.out else Path(args.bag).parent / 'report'
+    metrics = write_report(res, out)
+    if args.csv:
+        write_csv(res, out / 'series.csv')
+    print(summary_text(metrics))
+    print(f'report: {out}')
+    return EXIT_OK
+
+
+def cmd_demo(args) -> int:
+    """The README's main job: Kamali 2017 through the node graph, one failure by service."""
+    try:
+        from .launch import demo
+    except ImportError:
+        # until the node set lands the main job is the offline run of the first scenario
+        here = Path(__file__).resolve().parent
+        cfg = _find_config('kamali2017.yaml', here)
+        ns = argparse.Namespace(scenario=str(cfg), set=[], force=False, duration=None,
+                                out=args.out, mode='offline', no_baselines=False,
+                                domain_id=None, inject_at=None)
+        return cmd_run(ns)
+    return demo(args.out)
+
+
+def _find_config(name: str, here: Path) -> Path:
+    cands = [here.parent / 'config' / name]
+    try:
+        from ament_index_python import get_package_share_directory
+        cands.append(Path(get_package_share_directory('ftc_ros')) / 'config' / name)
+    except Exception:  # noqa: BLE001 - not installed through colcon
+        pass
+    for c in cands:
+        if c.exists():
+            return c
+    raise FileNotFoundError(f'{name}: not found in {", ".join(map(str, cands))}')
+
+
+def _graph_cmd(name: str):
+    def run(args) -> int:
+        try:
+            from . import service_client
+        except ImportError:
+            return _not_built(f'ftc-ros {name}', 'issue 4: the failure injector services')
+        return getattr(service_client, f'cmd_{name}')(args)
+    return run
+
+
+def _bag_cmd(name: str):
+    def run(args) -> int:
+        try:
+            from . import bag_tools
+        except ImportError:
+            return _not_built(f'ftc-ros {name}', 'issue 5: replay and repair')
+        return getattr(bag_tools, f'cmd_{name}')(args)
+    return run
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of ``ftc-ros``."""
+    p = argparse.ArgumentParser(prog='ftc-ros', description=__doc__.split('\n\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='command', required=True)
+
+    r = sub.add_parser('run', help='run a scenario and write bag + report')
+    r.add_argument('scenario')
+    r.add_argument('--mode', choices=['offline', 'lockstep', 'realtime'], default='offline')
+    r.add_argument('--duration', type=float)
+    r.add_argument('--out')
+    r.add_argument('--set', action='append', metavar='KEY=VALUE', default=[])
+    r.add_argument('--force', action='store_true', help='run even if assumptions fail')
+    r.add_argument('--no-baselines', action='store_true', help='skip the baseline runs')
+    r.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the graph (default: own)')
+    r.add_argument('--inject-at', type=float, action='append', metavar='T',
+                   help="graph modes: send the schedule's failure at T through the service")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser('check', help="validate a scenario and the papers' assumptions")
+    c.add_argument('scenario')
+    c.add_argument('--set', action='append', metavar='KEY=VALUE', default=[])
+    c.set_defaults(func=cmd_check)
+
+    i = sub.add_parser('inject', help='inject a failure through the injector service')
+    i.add_argument('--actuator', required=True)
+    i.add_argument('--mode', required=True, choices=['stuck', 'lock', 'float', 'hardover', 'loe',
+                                                     'healthy'])
+    i.add_argument('--value', type=float, default=0.0)
+    i.add_argument('--at', type=float, help='simulated time (default: now)')
+    i.add_argument('--duration', type=float, default=0.0)
+    i.add_argument('--force', action='store_true')
+    i.add_argument('--node', default='/failure_injector')
+    i.add_argument('--timeout', type=float, default=10.0)
+    i.set_defaults(func=_graph_cmd('inject'))
+
+    cl = sub.add_parser('clear', help='repair actuators')
+    cl.add_argument('--actuator', default='')
+    cl.add_argument('--node', default='/failure_injector')
+    cl.add_argument('--timeout', type=float, default=10.0)
+    cl.set_defaults(func=_graph_cmd('clear'))
+
+    a = sub.add_parser('actuators', help="list the injector's actuators and modes")
+    a.add_argument('--node', default='/failure_injector')
+    a.add_argument('--timeout', type=float, default=10.0)
+    a.set_defaults(func=_graph_cmd('actuators'))
+
+    rp = sub.add_parser('replay', help='re-publish a bag')
+    rp.add_argument('bag')
+    rp.add_argument('--rate', type=float, default=1.0)
+    rp.add_argument('--loop', action='store_true')
+    rp.add_argument('--topics', nargs='+')
+    rp.add_argument('--start-offset', type=float, default=0.0)
+    rp.add_argument('--clock', action='store_true')
+    rp.set_defaults(func=_bag_cmd('replay'))
+
+    rep = sub.add_parser('report', help='figures and metrics from a bag')
+    rep.add_argument('bag')
+    rep.add_argument('--out')
+    rep.add_argument('--csv', action='store_true')
+    rep.set_defaults(func=cmd_report)
+
+    b = sub.add_parser('bag', help='bag tools')
+    bsub = b.add_subparsers(dest='bag_command', required=True)
+    br = bsub.add_parser('repair', help='rebuild metadata.yaml and the index after a crash')
+    br.add_argument('bag')
+    br.set_defaults(func=_bag_cmd('repair'))
+
+    d = sub.add_parser('demo', help="the README's main job")
+    d.add_argument('--out')
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Entry point of ``ftc-ros``."""
+    argv = strip_ros_args(list(sys.argv if argv is None else ['ftc-ros'] + list(argv)))[1:]
+    args = build_parser().parse_args(argv)
+    from .params import ParamsError
+    from .scenario import ScenarioError
+    try:
+        return int(args.func(args) or 0)
+    except (ParamsError, ScenarioError, FileNotFoundError, FileExistsError) as exc:
+        print(f'ftc-ros {args.command}: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
+

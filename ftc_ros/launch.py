@@ -1,0 +1,378 @@
+"""``ftc-ros run --mode lockstep|realtime``: the node graph as separate processes.
+
+Starts plant_sim, failure_injector, adaptive_controller, reference_model and
+bag_recorder (each resolved through the ament index as ``ros2 run`` resolves
+it), waits until every node reports its publishers and subscriptions matched
+(``/ftc/ready``), sends ``/ftc/start``, optionally injects failures through the
+injector's ``~/inject`` service while the run goes, waits for the plant to end
+the run (duration reached, divergence, error) or a node to die, stops every
+process with SIGINT, and writes the report from the bag.
+
+Each run uses its own ROS_DOMAIN_ID (unless told one) and
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets it.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+from .core.actuators import MODE_NAMES
+from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
+
+NODES = ['bag_recorder', 'plant_sim', 'failure_injector', 'adaptive_controller',
+         'reference_model']
+
+
+class GraphError(RuntimeError):
+    """The node graph could not be started or ended abnormally."""
+
+
+def executable(name: str) -> str:
+    """Path of a node executable as ``ros2 run ftc_ros NAME`` resolves it."""
+    from ament_index_python import get_package_prefix
+    path = Path(get_package_prefix('ftc_ros')) / 'lib' / 'ftc_ros' / name
+    if not path.exists():
+        raise GraphError(f'{name}: no executable at {path} (build with ./dev setup)')
+    return str(path)
+
+
+def pick_domain_id() -> int:
+    """A ROS_DOMAIN_ID for this run (1..101, from the pid and the clock)."""
+    return 1 + (os.getpid() * 7 + int(time.time())) % 101
+
+
+def graph_env(domain_id: int) -> Dict[str, str]:
+    """Environment of the node processes."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+class Graph:
+    """The running node processes of one run."""
+
+    def __init__(self, params_file: Path, out: Path, mode: str, domain_id: int,
+                 bag_path: Path, extra: Optional[Dict[str, List[str]]] = None):
+        self.procs: Dict[str, subprocess.Popen] = {}
+        self.logs: Dict[str, Path] = {}
+        self.env = graph_env(domain_id)
+        (out / 'logs').mkdir(parents=True, exist_ok=True)
+        for name in NODES:
+            args = [executable(name), '--ros-args', '--params-file', str(params_file),
+                    '-p', f'graph.mode:={mode}']
+            if name == 'bag_recorder':
+                args += ['-p', f'bag.path:={bag_path}', '-p',
+                         f'bag.stamp_time:={"true" if mode == "lockstep" else "false"}',
+                         '-p', f'bag.scenario_file:={params_file}']
+            else:
+                args += ['-p', 'graph.wait_for_start:=true']
+            args += (extra or {}).get(name, [])
+            log = out / 'logs' / f'{name}.log'
+            self.logs[name] = log
+            self.procs[name] = subprocess.Popen(args, env=self.env, stdout=open(log, 'w'),
+                                                stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+        (out / 'pids.json').write_text(json.dumps({n: p.pid for n, p in self.procs.items()}))
+
+    def dead(self) -> List[str]:
+        """Names of node processes that have exited."""
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        """The last lines of a node's log."""
+        try:
+            return '\n'.join(self.logs[name].read_text().splitlines()[-lines:])
+        except OSError:
+            return ''
+
+    def stop(self, timeout: float = 15.0) -> Dict[str, int]:
+        """SIGINT every process (recorder last), wait, SIGKILL what is left; exit codes."""
+        order = [n for n in NODES if n != 'bag_recorder'] + ['bag_recorder']
+        for name in order:
+            p = self.procs[name]
+            if p.poll() is None:
+                # the recorder gets SIGTERM: it drains what is in flight, then closes the bag
+                p.send_signal(signal.SIGTERM if name == 'bag_recorder' else signal.SIGINT)
+        deadline = time.monotonic() + timeout
+        codes = {}
+        for name in order:
+            p = self.procs[name]
+            try:
+                codes[name] = p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[name] = p.wait()
+        return codes
+
+
+def _moved_failures(scn, inject_at: Sequence[float]):
+    """Split the schedule: failures at the given times go through the service instead."""
+    keep, moved = [], []
+    for f in scn.failures:
+        if any(abs(f.start_time - t) < 1e-9 for t in inject_at):
+            moved.append(f)
+        else:
+            keep.append(f)
+    missing = [t for t in inject_at if not any(abs(f.start_time - t) < 1e-9 for f in scn.failures)]
+    if missing:
+        raise GraphError(f'--inject-at: no scheduled failure at t = {missing} (times: '
+                         f'{[f.start_time for f in scn.failures]})')
+    return keep, moved
+
+
+def _schedule_params(scn, keep) -> Dict[str, object]:
+    p = dict(scn.params)
+    names = scn.actuator_names
+    if keep:
+        p['failures.actuators'] = [names[f.actuator] for f in keep]
+        p['failures.modes'] = [MODE_NAMES[f.mode] for f in keep]
+        p['failures.values'] = [float(f.value) for f in keep]
+        p['failures.times'] = [float(f.start_time) for f in keep]
+        p['failures.durations'] = [float(f.duration) for f in keep]
+    else:
+        for key in list(p):
+            if key.startswith('failures.'):
+                p[key] = None
+    return p
+
+
+def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] = None,
+              inject: Optional[Sequence[float]] = None, baselines: bool = True,
+              wall_limit: Optional[float] = None) -> dict:
+    """Run the scenario through the node graph; bag in out/bag, report in out/report."""
+    import rclpy
+    from ftc_msgs.msg import ControllerStatus, PlantState
+    from ftc_msgs.srv import InjectFailure
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from .nodes.common import latched_qos
+    from .params import to_params_yaml
+
+    out = Path(out)
+    inject = list(inject or [])
+    keep, moved = _moved_failures(scn, inject)
+    params = _schedule_params(scn, keep)
+    params_file = out / 'params.yaml'
+    params_file.write_text(to_params_yaml(params))
+    domain_id = pick_domain_id() if domain_id is None else int(domain_id)
+    timing_file = out / 'timing.json'
+    extra = {'plant_sim': ['-p', f'graph.timing_file:={timing_file}']}
+    t_wall0 = time.monotonic()
+    graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = rclpy.Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('ftc_run', context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    state = {'ready': set(), 'last': None, 'end': None, 'ctrl_error': ''}
+    node.create_subscription(String, '/ftc/ready', lambda m: state['ready'].add(m.data),
+                             QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=latched_qos().durability))
+    start_pub = node.create_publisher(String, '/ftc/start', latched_qos())
+
+    def on_state(msg):
+        state['last'] = msg.step
+        if msg.status != PlantState.STATUS_RUNNING:
+            state['end'] = (msg.status, msg.step)
+
+    def on_status(msg):
+        if msg.status != ControllerStatus.STATUS_OK:
+            state['ctrl_error'] = msg.message
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.BEST_EFFORT)
+    node.create_subscription(PlantState, '/plant/state', on_state, qos)
+    node.create_subscription(ControllerStatus, '/controller/status', on_status, qos)
+    status, message = STATUS_OK, ''
+    injected = []
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(state['ready']) < len(NODES):
+            ex.spin_once(timeout_sec=0.05)
+            dead = graph.dead()
+            if dead:
+                raise GraphError(f'{dead[0]} exited during start-up:\n{graph.log_tail(dead[0])}')
+            if time.monotonic() > deadline:
+                raise GraphError(f'nodes not matched after 60 s; ready: {sorted(state["ready"])}')
+        t_matched = time.monotonic()
+        start_pub.publish(String(data='start'))
+        client = node.create_client(InjectFailure, '/failure_injector/inject')
+        for f in moved:
+            if not client.wait_for_service(timeout_sec=10.0):
+                raise GraphError('failure_injector/inject service not available')
+            req = InjectFailure.Request(actuator=scn.actuator_names[f.actuator], mode=f.mode,
+                                        value=float(f.value), start_time=float(f.start_time),
+                                        duration=float(f.duration), now=False, force=False)
+            fut = client.call_async(req)
+            ex.spin_until_future_complete(fut, timeout_sec=10.0)
+            resp = fut.result()
+            if resp is None or not resp.accepted:
+                raise GraphError(f'inject refused: {resp.message if resp else "no answer"}')
+            injected.append({'actuator': req.actuator, 'mode': MODE_NAMES[f.mode],
+                             'value': f.value, 'start_time': f.start_time,
+                             'message': resp.message, 'at_step': state['last']})
+        limit = wall_limit or max(120.0, 20.0 * scn.duration)
+        tolerated = set()
+        while state['end'] is None and not state['ctrl_error']:
+            ex.spin_once(timeout_sec=0.05)
+            dead = [d for d in graph.dead() if d not in tolerated]
+            if mode == 'realtime':
+                # realtime: the plant and the injector run on (watchdogs) when another dies
+                for d in dead:
+                    if d in ('adaptive_controller', 'reference_model', 'failure_injector'):
+                        tolerated.add(d)
+                        message = message or f'{d} died during the run (exit code ' \
+                                             f'{graph.procs[d].returncode}); watchdogs engaged'
+                dead = [d for d in dead if d not in tolerated]
+            if dead and state['end'] is None:
+                ex.spin_once(timeout_sec=0.5)
+                if state['end'] is None:
+                    status, message = STATUS_ERROR, (f'{dead[0]} exited during the run:\n'
+                                                     f'{graph.log_tail(dead[0])}')
+                    break
+            if time.monotonic() - t_matched > limit:
+                status, message = STATUS_ERROR, f'wall-time limit of {limit:.0f} s reached'
+                break
+        if tolerated:
+            status = STATUS_ERROR
+        if state['ctrl_error']:
+            status, message = STATUS_ERROR, f'controller: {state["ctrl_error"]}'
+        elif state['end'] is not None:
+            code, step = state['end']
+            if code == PlantState.STATUS_DIVERGED:
+                status, message = STATUS_DIVERGED, f'plant diverged at step {step}'
+            elif code == PlantState.STATUS_ERROR:
+                status, message = STATUS_ERROR, f'plant ended the run at step {step} ' \
+                                                f'(see logs/plant_sim.log)'
+        t_run = time.monotonic() - t_matched
+        if state['end'] is not None:
+            # the plant ends itself after publishing its last state: let it go first
+            try:
+                graph.procs['plant_sim'].wait(5.0)
+            except subprocess.TimeoutExpired:
+                pass
+    finally:
+        codes = graph.stop()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    wall_total = time.monotonic() - t_wall0
+    res = result_from_bag(out / 'bag', scn, mode)
+    res.status = status if status != STATUS_OK else res.status
+    res.message = message or res.message
+    if mode == 'realtime' and timing_file.exists():
+        res.timing = json.loads(timing_file.read_text())
+    from .report import write_report
+    from .runner import run_baselines
+    base = run_baselines(scn) if baselines else {}
+    metrics = write_report(res, out / 'report', baselines=base or None,
+                           thresholds={'recovery': scn.recovery_threshold})
+    run_info = {'mode': mode, 'domain_id': domain_id, 'exit_codes': codes,
+                'wall_s_total': wall_total, 'wall_s_run': t_run,
+                'steps': int(res.steps), 'steps_per_s': res.steps / max(t_run, 1e-9),
+                'injected_by_service': injected}
+    (out / 'run.json').write_text(json.dumps(run_info, indent=2))
+    metrics['run'] = run_info
+    return metrics
+
+
+def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
+    """RunResult from a graph run's bag (plant states with status RUNNING define the steps)."""
+    from .bag import read_messages
+    xs, ys, rs, yms, vs, us, ests, es = {}, {}, {}, {}, {}, {}, {}, {}
+    est_names: List[str] = []
+    failures: List[FailureRecord] = []
+    end_status = None
+    for topic, _t, msg in read_messages(bag):
+        topic = topic.lstrip('/')
+        if topic == 'plant/state':
+            if msg.status == 0:
+                xs[msg.step] = np.asarray(msg.x, float)
+                ys[msg.step] = np.asarray(msg.y, float)
+            else:
+                end_status = int(msg.status)
+        elif topic == 'reference/state':
+            rs[msg.step] = np.asarray(msg.r, float)
+            yms[msg.step] = np.asarray(msg.y_m, float)
+        elif topic == 'actuators/command':
+            vs[msg.step] = np.asarray(msg.effort, float)
+        elif topic == 'actuators/applied':
+            us[msg.step] = np.asarray(msg.effort, float)
+        elif topic == 'controller/status':
+            if msg.status == 0 and len(msg.e):
+                es[msg.step] = np.asarray(msg.e, float)
+                ests[msg.step] = np.asarray(msg.estimate_norms, float)
+                est_names = list(msg.estimate_names)
+        elif topic == 'failures/events' and msg.actuator != '*':
+            failures.append(FailureRecord(
+                t=float(msg.start_time), step=int(round(msg.start_time / scn.dt)),
+                actuator=msg.actuator, index=int(msg.index), mode=MODE_NAMES[msg.mode],
+                value=float(msg.value), applied_value=float(msg.applied_value),
+                source=['schedule', 'service', 'watchdog', 'expired'][msg.source],
+                duration=float(msg.duration)))
+    steps = sorted(k for k in xs if k in us and k in vs and k in yms)
+    if mode == 'lockstep':
+        # lockstep: every step up to the end is present (a gap would be a bug)
+        steps = [k for i, k in enumerate(steps) if k == i]
+
+    def stack(d, width):
+        return np.array([d[k] for k in steps]) if steps else np.zeros((0, width))
+
+    K = len(steps)
+    t = (np.asarray(steps, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
+    y = stack(ys, 0)
+    ym = stack(yms, 0)
+    res = RunResult(
+        scenario=scn.name, system=getattr(scn, 'system', 'kamali'),
+        controller=getattr(scn, 'kind', 'adaptive'), dt=scn.dt, t=t,
+        x=stack(xs, 0), y=y, r=stack(rs, 0), y_m=ym, e=y - ym if K else y.copy(),
+        v=stack(vs, 0), u=stack(us, 0),
+        estimate_norms=np.array([ests.get(k, np.full(len(est_names), np.nan)) for k in steps])
+        if K else np.zeros((0, len(est_names))),
+        estimate_names=est_names, actuator_names=list(scn.actuator_names),
+        output_names=[f'y{i + 1}' for i in range(y.shape[1] if K else 0)],
+        state_names=[f'x{i + 1}' for i in range(len(xs[steps[0]]) if K else 0)],
+        failures=sorted(failures, key=lambda f: f.t), mode=mode)
+    if end_status == 1:
+        res.status = STATUS_DIVERGED
+        res.message = f'plant diverged at t = {t[-1] + scn.dt:.3f} s' if K else 'diverged'
+    return res
+
+
+def demo(out: Optional[str]) -> int:
+    """The README's main job: Kamali 2017 through the node graph in lockstep.
+
+    The 200 s scenario at dt = 2 ms (100 000 steps) runs through the four nodes
+    and the recorder; the second failure (u21 stuck at 0.5 at t = 100 s) is
+    taken out of the schedule and injected through the injector's ``~/inject``
+    service while the run goes.
+    """
+    from .cli import _find_config, _prepare_out
+    from .report import summary_text
+    from .scenario import load_scenario
+    cfg = _find_config('kamali2017.yaml', Path(__file__).resolve().parent)
+    scn = load_scenario(cfg, ['scenario.dt=0.002', 'scenario.duration=200.0'])
+    outp = _prepare_out(out, 'demo')
+    metrics = run_graph(scn, outp, mode='lockstep', inject=[100.0])
+    print(summary_text(metrics))
+    run = metrics['run']
+    print(f'graph: {run["steps"]} steps in {run["wall_s_run"]:.1f} s '
+          f'({run["steps_per_s"]:.0f} steps/s), failure injected by service: '
+          f'{run["injected_by_service"][0]["message"] if run["injected_by_service"] else "-"}')
+    print(f'bag:    {outp / "bag"}\nreport: {outp / "report"}')
+    return 0 if metrics.get('status') == 'ok' else 1
+
+
+if __name__ == '__main__':
+    sys.exit(demo(sys.argv[1] if len(sys.argv) > 1 else None))

@@ -1,0 +1,337 @@
+"""What every ftc_ros node shares: parameters from the scenario schema, QoS, start-up, shutdown.
+
+Nodes are thin adapters: they read the scenario from their parameters (the
+same schema and validation as the offline engine), build the role object of
+:mod:`ftc_ros.core.roles`, and move arrays between messages and that object.
+"""
+from __future__ import annotations
+
+import array
+import math
+import signal
+import sys
+import time
+from typing import Callable, Dict, Optional
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from std_msgs.msg import String
+
+from ..params import Field, ParamsError, validate
+
+#: node-graph parameters (not part of the scenario; set by `ftc-ros run` or `-p`)
+GRAPH_SCHEMA: Dict[str, Field] = {
+    'graph.mode': Field('str', required=False, default='lockstep',
+                        choices=['lockstep', 'realtime'], doc='lockstep or realtime'),
+    'graph.wait_for_start': Field('bool', required=False, default=False,
+                                  doc='wait for /ftc/start (ftc-ros run sends it once matched)'),
+    'graph.resend_timeout': Field('float', required=False, default=0.5, min=0.001,
+                                  doc='lockstep: resend plant state after this wall time (s)'),
+    'graph.max_resends': Field('int', required=False, default=40, min=1,
+                               doc='lockstep: end the run after this many resends of a step'),
+    'graph.reference_window': Field('int', required=False, default=20, min=1, max=100000,
+                                    doc='lockstep: reference steps published ahead of the plant'),
+    'graph.timing_file': Field('str', required=False, default='',
+                               doc='plant: write realtime timing data (JSON) here at the end'),
+    'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
+                              min_exclusive=True, doc='realtime: command age that trips (s)'),
+    'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],
+                             doc='realtime watchdog: hold the last value or go to safe_value'),
+    'watchdog.safe_value': Field('float', required=False, default=0.0,
+                                 doc='realtime watchdog: value for action safe'),
+}
+
+_TYPES = {
+    'float': Parameter.Type.DOUBLE, 'int': Parameter.Type.INTEGER,
+    'bool': Parameter.Type.BOOL, 'str': Parameter.Type.STRING,
+    'float[]': Parameter.Type.DOUBLE_ARRAY, 'int[]': Parameter.Type.INTEGER_ARRAY,
+    'bool[]': Parameter.Type.BOOL_ARRAY, 'str[]': Parameter.Type.STRING_ARRAY,
+}
+
+
+def control_qos(mode: str) -> QoSProfile:
+    """Control topics: reliable KEEP_ALL in lockstep, best-effort depth 1 in realtime."""
+    if mode == 'lockstep':
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def latched_qos() -> QoSProfile:
+    """Transient-local depth 1 (failures/state, /ftc/start)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def events_qos() -> QoSProfile:
+    """Failure events: reliable, deep history (none may be lost)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _descriptor(key: str, f: Field) -> ParameterDescriptor:
+    d = ParameterDescriptor(name=key, type=int(_TYPES[f.kind]), description=f.doc,
+                            read_only=False)
+    extra = []
+    if f.choices:
+        extra.append('one of ' + ', '.join(map(str, f.choices)))
+    if f.is_list:
+        extra.append('list')
+    d.additional_constraints = '; '.join(extra)
+    if not f.is_list and f.base == 'float' and f.min is not None and f.max is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(f.min),
+                                                     to_value=float(f.max), step=0.0)]
+    if not f.is_list and f.base == 'int' and f.min is not None and f.max is not None:
+        d.integer_range = [IntegerRange(from_value=int(f.min), to_value=int(f.max), step=0)]
+    return d
+
+
+def declare_schema(node: Node, schema: Dict[str, Field]) -> Dict[str, object]:
+    """Declare every schema key with its type and descriptor; return the given values."""
+    values = {}
+    for key, f in schema.items():
+        if node.has_parameter(key):
+            p = node.get_parameter(key)
+        else:
+            p = node.declare_parameter(key, _TYPES[f.kind], _descriptor(key, f),
+                                       ignore_override=False)
+        if p.type_ != Parameter.Type.NOT_SET and p.value is not None:
+            v = p.value
+            values[key] = list(v) if isinstance(v, (list, tuple, np.ndarray)) or \
+                type(v).__name__ == 'array' else v
+    return values
+
+
+def scenario_from_parameters(node: Node):
+    """Validate the node's parameters with the scenario schema and build the scenario.
+
+    Raises ParamsError/ScenarioError (with the loader's message) before the
+    node creates any publisher.
+    """
+    from ..scenario import KAMALI_SCHEMA, build_scenario
+    sys_p = declare_schema(node, {'scenario.system': Field('str', required=False,
+                                                           default='kamali')})
+    system = sys_p.get('scenario.system', 'kamali')
+    if system == 'cooperating_arms':
+        from ..arms_scenario import ARMS_SCHEMA, build_arms_scenario
+        values = declare_schema(node, ARMS_SCHEMA)
+        return build_arms_scenario(values, f'<parameters of {node.get_fully_qualified_name()}>')
+    values = declare_schema(node, KAMALI_SCHEMA)
+    return build_scenario(values, f'<parameters of {node.get_fully_qualified_name()}>')
+
+
+def graph_parameters(node: Node) -> Dict[str, object]:
+    """The graph.* and watchdog.* parameters, validated."""
+    values = declare_schema(node, GRAPH_SCHEMA)
+    return validate(values, GRAPH_SCHEMA, f'<parameters of {node.get_fully_qualified_name()}>')
+
+
+def finite_vector(values, size: int) -> Optional[np.ndarray]:
+    """The message field as a float array, or None if its length or a value is wrong."""
+    a = np.asarray(values, dtype=float)
+    if a.shape != (size,) or not np.all(np.isfinite(a)):
+        return None
+    return a
+
+
+def float_array(values) -> 'array.array':
+    """float64[] field value from a numpy array (array.array('d') is taken without a copy loop)."""
+    a = array.array('d')
+    a.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return a
+
+
+def stamp_from_ns(t_ns: int):
+    """builtin_interfaces/Time from integer nanoseconds."""
+    from builtin_interfaces.msg import Time
+    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus of this node on /diagnostics."""
+
+    def __init__(self, node: Node):
+        self.node = node
+        self.pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+    def publish(self, level, message: str, values: Optional[Dict[str, object]] = None):
+        """level: DiagnosticStatus.OK / WARN / ERROR / STALE."""
+        arr = DiagnosticArray()
+        arr.header.stamp = self.node.get_clock().now().to_msg()
+        if not isinstance(level, bytes):
+            level = bytes([int(level)])
+        st = DiagnosticStatus(level=level, name=self.node.get_fully_qualified_name(),
+                              message=message, hardware_id='ftc_ros')
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()]
+        arr.status = [st]
+        self.pub.publish(arr)
+
+
+#: matched endpoints each node needs before it reports ready (publishers: subscriptions
+#: matched on its topic; subscriptions: publishers matched), for `ftc-ros run`
+READY_NEEDS = {
+    'plant_sim': {'pub': {'plant/state': 3, 'failures/events': 1},
+                  'sub': {'actuators/applied': 1}},
+    'failure_injector': {'pub': {'actuators/applied': 2, 'failures/events': 1,
+                                 'failures/state': 1},
+                         'sub': {'actuators/command': 1}},
+    'adaptive_controller': {'pub': {'actuators/command': 2, 'controller/status': 1},
+                            'sub': {'plant/state': 1, 'reference/state': 1}},
+    'reference_model': {'pub': {'reference/state': 2}, 'sub': {'plant/state': 1}},
+    'bag_recorder': {'pub': {}, 'sub': {'plant/state': 1, 'reference/state': 1,
+                                        'actuators/command': 1, 'actuators/applied': 1,
+                                        'controller/status': 1, 'failures/events': 2}},
+}
+
+
+def _matched(node: Node, topic: str, kind: str) -> int:
+    name = topic if topic.startswith('/') else node.resolve_topic_name(topic)
+    total = 0
+    for ent in (node.publishers if kind == 'pub' else node.subscriptions):
+        if ent.topic_name == name:
+            total += ent.get_subscription_count() if kind == 'pub' else \
+                ent.get_publisher_count()
+    return total
+
+
+class ReadyReporter:
+    """Publishes the node's name on /ftc/ready once its endpoints have matched their peers."""
+
+    def __init__(self, node: Node, key: str):
+        self.node = node
+        self.needs = READY_NEEDS.get(key, {'pub': {}, 'sub': {}})
+        self.pub = node.create_publisher(String, '/ftc/ready', latched_qos())
+        self.done = False
+        self.timer = node.create_timer(0.05, self._poll)
+
+    def _poll(self) -> None:
+        if self.done:
+            return
+        for kind in ('pub', 'sub'):
+            for topic, need in self.needs[kind].items():
+                if _matched(self.node, topic, kind) < need:
+                    return
+        self.done = True
+        self.pub.publish(String(data=self.node.get_name()))
+        self.timer.cancel()
+
+
+class StartGate:
+    """Waits for /ftc/start when graph.wait_for_start is true (ftc-ros run sends it)."""
+
+    def __init__(self, node: Node, wait: bool, on_start: Callable[[], None]):
+        self.started = False
+        self._cb = on_start
+        if wait:
+            self.sub = node.create_subscription(String, '/ftc/start', self._msg, latched_qos())
+            self.ready = ReadyReporter(node, node.get_name())
+        else:
+            self.sub = None
+
+    def _msg(self, _msg) -> None:
+        if not self.started:
+            self.started = True
+            self._cb()
+
+    def start_now(self) -> None:
+        """Start without a signal (graph.wait_for_start false)."""
+        if not self.started:
+            self.started = True
+            self._cb()
+
+
+class _StartupFailed(Exception):
+    """The node could not be built from its parameters (already logged)."""
+
+
+def make_executor():
+    """The executor nodes spin: EventsExecutor (fast), or FTC_ROS_EXECUTOR=single.
+
+    Spun with a spin_once loop: EventsExecutor.spin() was seen here not to
+    deliver subscription callbacks and to ignore SIGINT.
+    """
+    import os
+    if os.environ.get('FTC_ROS_EXECUTOR', 'events') == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
+    from rclpy.experimental import EventsExecutor
+    return EventsExecutor()
+
+
+def run_node(factory: Callable[[], Node], argv=None) -> int:
+    """Rclpy main loop: build the node, spin, exit 0 on SIGINT/SIGTERM without a traceback.
+
+    A parameter or scenario error is logged and ends the process with code 2
+    before the node has created its publishers (the factory raises first).
+    """
+    from ..scenario import ScenarioError
+    args = sys.argv if argv is None else argv
+    if any(a in ('-h', '--help') for a in args[1:]) and '--ros-args' not in args:
+        print(factory.__doc__ or 'ftc_ros node')
+        print('\nUsage: ros2 run ftc_ros <exe> --ros-args --params-file SCENARIO.yaml '
+              '[-p name:=value ...]')
+        return 0
+    rclpy.init(args=args)
+    node = None
+    code = 0
+
+    def _term(signum, frame):  # noqa: ARG001 - signal handler signature
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    executor = make_executor()
+    try:
+        try:
+            node = factory()
+        except (ParamsError, ScenarioError) as exc:
+            rclpy.logging.get_logger('ftc_ros').fatal(f'bad parameters: {exc}')
+            return_code = 2
+            raise _StartupFailed() from exc
+        executor.add_node(node)
+        while rclpy.ok() and not getattr(node, 'finished', False):
+            executor.spin_once(timeout_sec=0.1)
+        if hasattr(node, 'linger'):
+            node.linger(executor)
+    except _StartupFailed:
+        code = return_code
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+        if node is not None and hasattr(node, 'drain') and rclpy.ok():
+            try:
+                node.drain(executor)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
+    finally:
+        if node is not None:
+            try:
+                if hasattr(node, 'on_shutdown'):
+                    node.on_shutdown()
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 - shutting down anyway
+                pass
+        if rclpy.ok():
+            try:
+                rclpy.shutdown()
+            except Exception:  # noqa: BLE001
+                pass
+    return code
+
+
+def wall() -> float:
+    """Monotonic wall time in s."""
+    return time.monotonic()
+
+
+def is_finite(x: float) -> bool:
+    """math.isfinite for floats."""
+    return math.isfinite(x)

@@ -1,0 +1,295 @@
+"""failure_injector: the actuator layer between controller and plant.
+
+Subscribes actuators/command (v), publishes actuators/applied (u), every mode
+change on failures/events and the current failure set on failures/state
+(transient local). Failures come from the scenario's schedule and from the
+services ``~/inject``, ``~/clear`` and ``~/list``. A request that names an
+unknown actuator or mode, a non-finite value, a loss-of-effectiveness factor
+outside (0, 1), or a failure set the controller cannot face (A1, A2, A4, A6
+for Kamali; pruned patterns for the manipulators) is refused unless ``force``:
+nothing changes and no event is recorded.
+"""
+from __future__ import annotations
+
+import math
+from typing import Dict
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from ftc_msgs.msg import ActuatorCommand, FailureEvent, FailureState
+from ftc_msgs.srv import ClearFailures, InjectFailure, ListActuators
+from rclpy.node import Node
+
+from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE_EXPIRED,
+                              SOURCE_NAMES,
+                              SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
+from ..core.roles import make_roles, pattern_checker
+from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
+                     graph_parameters, latched_qos, run_node, scenario_from_parameters,
+                     stamp_from_ns, wall)
+
+MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
+
+
+class FailureInjector(Node):
+    """Actuator layer node: commands in, applied inputs out, failures by schedule or service."""
+
+    def __init__(self):
+        super().__init__('failure_injector')
+        self.scn = scenario_from_parameters(self)
+        self.g = graph_parameters(self)
+        self.mode = self.g['graph.mode']
+        _, self.layer, _, _ = make_roles(self.scn)
+        self.check = pattern_checker(self.scn)
+        self.N = self.layer.N
+        self.dt_ns = self.scn.dt_ns
+        qos = control_qos(self.mode)
+        self.pub = self.create_publisher(ActuatorCommand, 'actuators/applied', qos)
+        self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
+        self.state_pub = self.create_publisher(FailureState, 'failures/state', latched_qos())
+        self.diag = Diagnostics(self)
+        self.sub = self.create_subscription(ActuatorCommand, 'actuators/command', self._command,
+                                            qos)
+        self.create_service(InjectFailure, '~/inject', self._inject)
+        self.create_service(ClearFailures, '~/clear', self._clear)
+        self.create_service(ListActuators, '~/list', self._list)
+        self.cache: Dict[int, ActuatorCommand] = {}
+        self.event_ids = {}
+        self.next_event_id = 1
+        self.last_cmd_wall = None
+        self.watchdog_on = False
+        self.bad_inputs = 0
+        self.error = ''
+        self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
+        self._publish_failure_state()
+        if not self.g['graph.wait_for_start']:
+            self.gate.start_now()
+
+    def _start(self) -> None:
+        self.create_timer(1.0, self._diagnostics)
+        if self.mode == 'realtime':
+            self.create_timer(self.scn.dt, self._watchdog)
+
+    # -- per step -----------------------------------------------------------------------------
+    def _command(self, msg: ActuatorCommand) -> None:
+        if self.error:
+            return
+        if self.mode == 'lockstep':
+            if msg.step < self.layer.k:
+                old = self.cache.get(msg.step)
+                if old is not None:
+                    self.pub.publish(old)       # a resend: same answer, no new step
+                return
+            if msg.step > self.layer.k:
+                self.error = (f'actuators/command jumped to step {msg.step}, expected '
+                              f'{self.layer.k}')
+                self.get_logger().error(self.error)
+                return
+        elif msg.step < self.layer.k:
+            return
+        v = finite_vector(msg.effort, self.N)
+        if v is None:
+            if self.mode == 'lockstep':
+                self.error = (f'bad actuators/command for step {msg.step}: expected {self.N} '
+                              f'finite values, found {list(msg.effort)}')
+                self.get_logger().error(self.error)
+                self.diag.publish(DiagnosticStatus.ERROR, self.error)
+            else:
+                self.bad_inputs += 1
+                self.get_logger().warning('dropped actuators/command with a wrong length or a '
+                                       'non-finite entry', throttle_duration_sec=1.0)
+            return
+        self.last_cmd_wall = wall()
+        if self.watchdog_on:
+            self.watchdog_on = False
+            self._watchdog_event(False)
+        self.layer.k = msg.step
+        u = self.layer.step(v)
+        self._publish_applied(msg, u)
+        fired = self.layer.fired_events()
+        if fired:
+            for code in fired:
+                self._publish_event(code, msg.step)
+            self._publish_failure_state()
+
+    def _publish_applied(self, cmd: ActuatorCommand, u: np.ndarray) -> None:
+        out = ActuatorCommand()
+        out.header = cmd.header
+        out.step = cmd.step
+        out.names = list(self.layer.names)
+        out.effort = float_array(u)
+        self.pub.publish(out)
+        self.cache[cmd.step] = out
+        self.cache.pop(cmd.step - 20, None)
+
+    def _publish_event(self, code: int, step: int) -> None:
+        e = code if code >= 0 else -code - 1
+        spec = self.layer.specs[e]
+        j = spec.actuator
+        ev = FailureEvent()
+        ev.header.stamp = stamp_from_ns(step * self.dt_ns)
+        ev.event_id = self.event_ids.setdefault(e, 0) or self._new_id(e)
+        ev.actuator = self.layer.names[j]
+        ev.index = j
+        ev.mode = int(spec.mode) if code >= 0 else HEALTHY
+        ev.value = float(spec.value)
+        ev.applied_value = float(self.layer.ubar[j] if self.layer.mode[j] != HEALTHY and
+                                 self.layer.mode[j] != LOSS_OF_EFFECTIVENESS
+                                 else self.layer.eff[j])
+        ev.start_time = step * self.dt_ns / 1e9
+        ev.duration = float(spec.duration)
+        ev.source = int(spec.source) if code >= 0 else SOURCE_EXPIRED
+        src = SOURCE_NAMES[ev.source]
+        ev.message = (f'{ev.actuator} {MODE_NAMES[ev.mode]} {spec.value:g} at '
+                      f't = {ev.start_time:g} s ({src})')
+        self.event_pub.publish(ev)
+        self.get_logger().info(ev.message)
+
+    def _new_id(self, e: int) -> int:
+        self.event_ids[e] = self.next_event_id
+        self.next_event_id += 1
+        return self.event_ids[e]
+
+    def _publish_failure_state(self) -> None:
+        st = FailureState()
+        st.header.stamp = stamp_from_ns(self.layer.k * self.dt_ns)
+        st.step = self.layer.k
+        st.names = list(self.layer.names)
+        st.groups = [int(g) for g in self.layer.groups]
+        st.modes = [int(m) for m in self.layer.mode]
+        st.values = [float(self.layer.eff[j] if m == LOSS_OF_EFFECTIVENESS else self.layer.ubar[j])
+                     for j, m in enumerate(self.layer.mode)]
+        st.since = [float(k * self.dt_ns / 1e9) for k in self.layer.since_k]
+        self.state_pub.publish(st)
+
+    # -- services -----------------------------------------------------------------------------
+    def _refuse(self, resp, message: str):
+        resp.accepted = False
+        resp.message = message
+        self.get_logger().warning(f'inject refused: {message}')
+        return resp
+
+    def _inject(self, req: InjectFailure.Request, resp: InjectFailure.Response):
+        names = self.layer.names
+        if req.use_index:
+            if not 0 <= req.index < self.N:
+                return self._refuse(resp, f'index: expected 0..{self.N - 1}, found {req.index}')
+            j = int(req.index)
+        else:
+            if req.actuator not in names:
+                return self._refuse(resp, f'actuator: expected one of {", ".join(names)}, '
+                                          f'found {req.actuator!r}')
+            j = names.index(req.actuator)
+        if req.mode >= len(MODE_NAMES):
+            return self._refuse(resp, f'mode: expected one of {MODE_HELP}, found {req.mode}')
+        for field in ('value', 'start_time', 'duration'):
+            if not math.isfinite(getattr(req, field)):
+                return self._refuse(resp, f'{field}: expected a finite number, found '
+                                          f'{getattr(req, field)}')
+        if req.mode == LOSS_OF_EFFECTIVENESS and not 0.0 < req.value < 1.0:
+            return self._refuse(resp, f'value: expected a loss-of-effectiveness factor in '
+                                      f'(0, 1), found {req.value}')
+        if req.duration < 0.0:
+            return self._refuse(resp, f'duration: expected >= 0 (0 = permanent), found '
+                                      f'{req.duration}')
+        if not req.now and req.start_time < 0.0:
+            return self._refuse(resp, f'start_time: expected >= 0 s (or now: true), found '
+                                      f'{req.start_time}')
+        t_now = self.layer.k * self.dt_ns / 1e9
+        start = t_now if req.now else max(req.start_time, t_now)
+        modes, eff = self.layer.pattern_after(j, int(req.mode), float(req.value))
+        ok, why = self.check(modes, eff)
+        if not ok and not req.force:
+            return self._refuse(resp, f'{why}; allowed: failures that keep every assumption '
+                                      f'(force: true overrides)')
+        e = self.layer.schedule(FailureSpec(j, int(req.mode), float(req.value), start,
+                                            float(req.duration), SOURCE_SERVICE))
+        resp.accepted = True
+        resp.event_id = self._new_id(e)
+        resp.message = (f'{names[j]} {MODE_NAMES[req.mode]} {req.value:g} scheduled at '
+                        f't = {start:g} s' + ('' if ok else f' (forced: {why})'))
+        self.get_logger().info(resp.message)
+        return resp
+
+    def _clear(self, req: ClearFailures.Request, resp: ClearFailures.Response):
+        names = self.layer.names
+        if req.actuator and req.actuator not in names:
+            resp.accepted = False
+            resp.message = f'actuator: expected one of {", ".join(names)} or empty (all), ' \
+                           f'found {req.actuator!r}'
+            return resp
+        targets = [names.index(req.actuator)] if req.actuator else range(self.N)
+        t_now = self.layer.k * self.dt_ns / 1e9
+        n = 0
+        for j in targets:
+            if self.layer.mode[j] != HEALTHY:
+                self.layer.schedule(FailureSpec(j, HEALTHY, 0.0, t_now, 0.0, SOURCE_SERVICE))
+                n += 1
+        resp.accepted = True
+        resp.cleared = n
+        resp.message = f'{n} actuator(s) repaired at t = {t_now:g} s (repairs leave the ' \
+                       f"papers' proofs)"
+        return resp
+
+    def _list(self, req, resp: ListActuators.Response):
+        L = self.layer
+        resp.names = list(L.names)
+        resp.groups = [int(g) for g in L.groups]
+        resp.modes = [int(m) for m in L.mode]
+        resp.values = [float(L.eff[j] if m == LOSS_OF_EFFECTIVENESS else L.ubar[j])
+                       for j, m in enumerate(L.mode)]
+        resp.lower_limits = L.lower.tolist()
+        resp.upper_limits = L.upper.tolist()
+        resp.since = [float(k * self.dt_ns / 1e9) for k in L.since_k]
+        resp.message = f'step {L.k}, {int(np.count_nonzero(L.mode))} failed'
+        return resp
+
+    # -- realtime watchdog ----------------------------------------------------------------------
+    def _watchdog_event(self, on: bool) -> None:
+        text = (f'injector watchdog: command older than {self.g["watchdog.timeout"]} s, '
+                f'{self.g["watchdog.action"]}' if on else 'injector watchdog: commands back')
+        ev = FailureEvent()
+        ev.header.stamp = stamp_from_ns(self.layer.k * self.dt_ns)
+        ev.actuator = '*'
+        ev.mode = FailureEvent.MODE_LOCK_IN_PLACE if on else FailureEvent.MODE_HEALTHY
+        ev.start_time = self.layer.k * self.dt_ns / 1e9
+        ev.source = SOURCE_WATCHDOG
+        ev.message = text
+        self.event_pub.publish(ev)
+        self.diag.publish(DiagnosticStatus.WARN if on else DiagnosticStatus.OK, text)
+        self.get_logger().warning(text)
+
+    def _watchdog(self) -> None:
+        if self.last_cmd_wall is None:
+            return
+        if wall() - self.last_cmd_wall > self.g['watchdog.timeout']:
+            if not self.watchdog_on:
+                self.watchdog_on = True
+                self._watchdog_event(True)
+            if self.g['watchdog.action'] == 'safe':
+                u = np.clip(np.full(self.N, self.g['watchdog.safe_value']), self.layer.lower,
+                            self.layer.upper)
+            else:
+                u = self.layer.last_u.copy()
+            out = ActuatorCommand()
+            out.header.stamp = stamp_from_ns(self.layer.k * self.dt_ns)
+            out.step = self.layer.k
+            out.names = list(self.layer.names)
+            out.effort = float_array(u)
+            self.pub.publish(out)
+
+    def _diagnostics(self) -> None:
+        level = DiagnosticStatus.ERROR if self.error else (
+            DiagnosticStatus.WARN if self.watchdog_on else DiagnosticStatus.OK)
+        self.diag.publish(level, self.error or ('watchdog engaged' if self.watchdog_on else 'ok'),
+                          {'step': self.layer.k, 'failed': int(np.count_nonzero(self.layer.mode)),
+                           'bad_inputs': self.bad_inputs})
+
+
+def main(argv=None) -> int:
+    """Entry point (`ros2 run ftc_ros failure_injector`)."""
+    return run_node(FailureInjector, argv)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,231 @@
+"""plant_sim: integrates the plant; publishes plant/state and /clock.
+
+Lockstep: publishes state k, waits for actuators/applied with step k, then
+integrates one period with it (resending state k after graph.resend_timeout).
+Realtime: a wall-clock timer at dt integrates with the latest applied input
+(zero-order hold); a watchdog holds the input (or goes to a safe value) when
+the latest applied input is older than watchdog.timeout.
+"""
+from __future__ import annotations
+
+import json
+from typing import Dict, List, Optional
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from ..core.plant import STATUS_OK, STATUS_TEXT
+from ..core.roles import make_roles
+from ..core.timebase import steps_for
+from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
+                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns, wall)
+
+
+class PlantSim(Node):
+    """Plant simulation node (publishes plant/state, /clock)."""
+
+    def __init__(self):
+        super().__init__('plant_sim')
+        self.scn = scenario_from_parameters(self)
+        self.g = graph_parameters(self)
+        self.mode = self.g['graph.mode']
+        self.plant, act, _, _ = make_roles(self.scn)
+        self.N = len(act.names)
+        self.names = list(act.names)
+        self.dt_ns = self.scn.dt_ns
+        self.K = steps_for(self.scn.duration, self.dt_ns)
+        qos = control_qos(self.mode)
+        self.pub = self.create_publisher(PlantState, 'plant/state', qos)
+        self.clock_pub = self.create_publisher(Clock, '/clock', 10)
+        self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
+        self.diag = Diagnostics(self)
+        self.joint_pub = None
+        if hasattr(self.plant, 'joint_state'):
+            from sensor_msgs.msg import JointState
+            self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.sub = self.create_subscription(ActuatorCommand, 'actuators/applied', self._applied,
+                                            qos)
+        self.finished = False
+        self.status = PlantState.STATUS_RUNNING
+        self.status_text = ''
+        self.last_pub_wall = 0.0
+        self.resends = 0
+        self.u = np.zeros(self.N)
+        self.u_wall = None
+        self.watchdog_on = False
+        self.pub_wall: Dict[int, float] = {}
+        self.latency: List[float] = []
+        self.missed = 0
+        self.applied_for: Optional[int] = None
+        self.watchdog_events: List[dict] = []
+        self.bad_inputs = 0
+        self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
+        if not self.g['graph.wait_for_start']:
+            self.gate.start_now()
+        self.get_logger().info(f'{self.scn.name}: {self.mode} plant, dt = {self.scn.dt:g} s, '
+                               f'{self.K} steps')
+
+    # -- common -----------------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        k = self.plant.k
+        x, y, y_dot = self.plant.state()
+        msg = PlantState()
+        t_ns = k * self.dt_ns
+        msg.header.stamp = stamp_from_ns(t_ns)
+        msg.step = k
+        msg.x = float_array(x)
+        msg.y = float_array(y)
+        msg.y_dot = float_array(y_dot)
+        msg.status = self.status
+        self.pub.publish(msg)
+        self.last_pub_wall = wall()
+        self.pub_wall[k] = self.last_pub_wall
+        if self.mode == 'lockstep' or k % 10 == 0:
+            self.clock_pub.publish(Clock(clock=msg.header.stamp))
+        if self.joint_pub is not None:
+            js = self.plant.joint_state()
+            js.header.stamp = msg.header.stamp
+            self.joint_pub.publish(js)
+
+    def _finish(self, status: int, text: str) -> None:
+        self.status = status
+        self.status_text = text
+        self._publish_state()
+        level = DiagnosticStatus.OK if status == PlantState.STATUS_FINISHED else \
+            DiagnosticStatus.ERROR
+        self.diag.publish(level, text, {'step': self.plant.k})
+        self.get_logger().info(f'run ended at step {self.plant.k}: {text}')
+        self.finished = True
+
+    def _advance(self, u: np.ndarray) -> None:
+        st = self.plant.step(u)
+        if st != STATUS_OK:
+            self._finish(PlantState.STATUS_DIVERGED, STATUS_TEXT.get(st, 'plant error'))
+            return
+        if self.plant.k >= self.K:
+            self._finish(PlantState.STATUS_FINISHED, 'duration reached')
+            return
+        self._publish_state()
+
+    def _start(self) -> None:
+        self.get_logger().info('start')
+        if self.mode == 'lockstep':
+            self._publish_state()
+            self.timer = self.create_timer(min(0.1, self.g['graph.resend_timeout']), self._resend)
+        else:
+            self.t_start = wall()
+            self._publish_state()
+            self.timer = self.create_timer(self.scn.dt, self._tick)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+
+    def _diagnostics(self) -> None:
+        vals = {'step': self.plant.k, 'mode': self.mode, 'bad_inputs': self.bad_inputs}
+        if self.mode == 'realtime':
+            vals.update({'missed': self.missed, 'watchdog': self.watchdog_on})
+        level = DiagnosticStatus.WARN if self.watchdog_on else DiagnosticStatus.OK
+        self.diag.publish(level, 'watchdog engaged' if self.watchdog_on else 'running', vals)
+
+    # -- lockstep ---------------------------------------------------------------------------
+    def _resend(self) -> None:
+        if self.finished or not self.gate.started:
+            return
+        if wall() - self.last_pub_wall >= self.g['graph.resend_timeout']:
+            self.resends += 1
+            if self.resends > self.g['graph.max_resends']:
+                self._finish(PlantState.STATUS_ERROR,
+                             f'no applied input for step {self.plant.k} after '
+                             f'{self.resends - 1} resends')
+                return
+            self._publish_state()
+
+    def _applied(self, msg: ActuatorCommand) -> None:
+        if self.finished or not self.gate.started:
+            return
+        u = finite_vector(msg.effort, self.N)
+        if self.mode == 'lockstep':
+            if msg.step != self.plant.k:
+                return      # a resent or stale message
+            if u is None:
+                self._finish(PlantState.STATUS_ERROR,
+                             f'bad actuators/applied for step {msg.step}: expected {self.N} '
+                             f'finite values, found {list(msg.effort)}')
+                return
+            self.resends = 0
+            self._advance(u)
+            return
+        if u is None:
+            self.bad_inputs += 1
+            self.get_logger().warning(f'dropped actuators/applied with a wrong length or a '
+                                   f'non-finite entry (step {msg.step})',
+                                   throttle_duration_sec=1.0)
+            return
+        now = wall()
+        self.u = u
+        self.u_wall = now
+        if msg.step in self.pub_wall:
+            self.latency.append(now - self.pub_wall[msg.step])
+            self.applied_for = max(self.applied_for or 0, msg.step)
+        if self.watchdog_on:
+            self.watchdog_on = False
+            self._watchdog_event(False)
+
+    # -- realtime ---------------------------------------------------------------------------
+    def _watchdog_event(self, on: bool) -> None:
+        t = self.plant.k * self.dt_ns / 1e9
+        text = (f'plant watchdog: applied input older than {self.g["watchdog.timeout"]} s, '
+                f'{self.g["watchdog.action"]}' if on else 'plant watchdog: input back')
+        self.watchdog_events.append({'t': t, 'step': self.plant.k, 'message': text,
+                                     'engaged': on})
+        ev = FailureEvent()
+        ev.header.stamp = stamp_from_ns(self.plant.k * self.dt_ns)
+        ev.actuator = '*'
+        ev.mode = FailureEvent.MODE_LOCK_IN_PLACE if on else FailureEvent.MODE_HEALTHY
+        ev.start_time = t
+        ev.source = FailureEvent.SOURCE_WATCHDOG
+        ev.message = text
+        self.event_pub.publish(ev)
+        self.get_logger().warning(text)
+
+    def _tick(self) -> None:
+        if self.finished:
+            return
+        k = self.plant.k
+        if self.applied_for is None or self.applied_for < k:
+            self.missed += 1
+        self.pub_wall.pop(k - 50, None)
+        u = self.u
+        if self.u_wall is None or wall() - self.u_wall > self.g['watchdog.timeout']:
+            if not self.watchdog_on and (self.u_wall is not None or k > 50):
+                self.watchdog_on = True
+                self._watchdog_event(True)
+            if self.watchdog_on and self.g['watchdog.action'] == 'safe':
+                u = np.full(self.N, self.g['watchdog.safe_value'])
+        self._advance(u)
+
+    def on_shutdown(self) -> None:
+        """Write realtime timing data for the report."""
+        path = self.g['graph.timing_file']
+        if path and self.mode == 'realtime':
+            lat = np.asarray(self.latency)
+            data = {'steps': self.plant.k, 'missed': self.missed, 'latency_s': lat.tolist(),
+                    'watchdog': self.watchdog_events, 'bad_inputs': self.bad_inputs}
+            with open(path, 'w') as fh:
+                json.dump(data, fh)
+
+    def linger(self, executor) -> None:
+        """After the end, keep serving briefly so late subscribers get the final state."""
+        t0 = wall()
+        while wall() - t0 < 0.3:
+            executor.spin_once(timeout_sec=0.05)
+
+
+def main(argv=None) -> int:
+    """Entry point (`ros2 run ftc_ros plant_sim`)."""
+    return run_node(PlantSim, argv)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

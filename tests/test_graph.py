@@ -1,0 +1,277 @@
+"""The node graph: lockstep bit-identical to offline, realtime, services, bad input."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import KAMALI, node_exe
+from ftc_ros.core.engine import run_offline
+from ftc_ros.launch import result_from_bag
+from ftc_ros.report import compute_metrics
+from ftc_ros.scenario import load_scenario
+
+LOCKSTEP_SETS = ['scenario.duration=20.0', 'scenario.dt=0.002', 'failures.times=[5.0, 12.0]']
+
+
+def ftc_ros(*args, timeout=600, env=None):
+    """Run the ftc-ros command line in a child process."""
+    cmd = [sys.executable, '-m', 'ftc_ros.cli', *map(str, args)]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                          env={**os.environ, **(env or {})})
+
+
+def first_difference(a, b):
+    """Index of the first row where a and b differ (bitwise), or None."""
+    neq = np.flatnonzero(np.any(a != b, axis=1))
+    return int(neq[0]) if neq.size else None
+
+
+def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
+    out = tmp_path / 'run'
+    sets = [a for s in LOCKSTEP_SETS for a in ('--set', s)]
+    # the failure at 12 s is sent through the injector's ~/inject service while it runs
+    proc = ftc_ros('run', KAMALI, '--mode', 'lockstep', '--out', out, '--no-baselines',
+                   '--domain-id', domain_id, '--inject-at', '12.0', *sets)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    scn = load_scenario(KAMALI, LOCKSTEP_SETS)
+    graph = result_from_bag(out / 'bag', scn, 'lockstep')
+    offline = run_offline(scn)
+    assert graph.steps == offline.steps == 10_000
+    for name in ('y', 'u', 'e', 'v', 'x'):
+        k = first_difference(getattr(graph, name), getattr(offline, name))
+        assert k is None, f'{name} differs first at step {k} (t = {k * scn.dt} s)'
+    run = json.loads((out / 'run.json').read_text())
+    assert run['injected_by_service'][0]['actuator'] == 'u21'
+    assert [(f.actuator, f.t, f.source) for f in graph.failures] == [
+        ('u12', 5.0, 'schedule'), ('u21', 12.0, 'service')]
+    assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
+    metrics = json.loads((out / 'report' / 'metrics.json').read_text())
+    assert metrics['status'] == 'ok' and metrics['mode'] == 'lockstep'
+
+
+def test_realtime_200hz_tracks_like_offline(tmp_path, domain_id):
+    out = tmp_path / 'rt'
+    sets = ['scenario.duration=30.0', 'scenario.dt=0.005', 'failures.times=[10.0, 20.0]']
+    proc = ftc_ros('run', KAMALI, '--mode', 'realtime', '--out', out, '--no-baselines',
+                   '--domain-id', domain_id, *[a for s in sets for a in ('--set', s)])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    scn = load_scenario(KAMALI, sets)
+    rt = json.loads((out / 'report' / 'metrics.json').read_text())
+    off = compute_metrics(run_offline(scn))
+    assert rt['status'] == 'ok' and rt['verdict']['bounded']
+    assert len(rt['failures']) == 2
+    for f_rt, f_off in zip(rt['failures'], off['failures']):
+        assert f_rt['peak_error'] < 2.0 * f_off['peak_error'], (f_rt, f_off)
+    assert rt['timing']['latency_ms']['median'] > 0
+
+
+def test_realtime_controller_killed_watchdog_engages(tmp_path, domain_id):
+    out = tmp_path / 'kill'
+    sets = ['scenario.duration=8.0', 'scenario.dt=0.005', 'failures.times=[50.0, 60.0]']
+    cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
+           '--out', str(out), '--no-baselines', '--domain-id', str(domain_id)]
+    cmd += [a for s in sets for a in ('--set', s)]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        pids = out / 'pids.json'
+        while not pids.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        pid = json.loads(pids.read_text())['adaptive_controller']
+        log = out / 'logs' / 'plant_sim.log'
+        while 'start' not in (log.read_text() if log.exists() else '') and \
+                time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)                 # let it run, then kill the controller mid-run
+        os.kill(pid, signal.SIGKILL)
+        text, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    from ftc_ros.bag import read_info, read_messages
+    events = [m for t, _, m in read_messages(out / 'bag', ['/failures/events'])]
+    wd = [e for e in events if e.source == 2]
+    assert wd, text
+    assert 'injector watchdog' in wd[0].message
+    info = read_info(out / 'bag')
+    assert info['topics']['/plant/state'][1] > 1000
+    metrics = json.loads((out / 'report' / 'metrics.json').read_text())
+    assert 'adaptive_controller died' in metrics['message']
+    # the plant kept running to the end of the duration
+    states = [m for _, _, m in read_messages(out / 'bag', ['/plant/state'])]
+    assert states[-1].status == 2 and states[-1].step == 1600
+
+
+# -- the injector's services ---------------------------------------------------------------
+
+@pytest.fixture
+def injector(procs, domain_id):
+    p = procs.start([node_exe('failure_injector'), '--ros-args', '--params-file', KAMALI],
+                    'injector')
+    import rclpy
+    from ftc_msgs.msg import ActuatorCommand, FailureEvent
+    from ftc_msgs.srv import InjectFailure, ListActuators
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('tester', context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    h = type('H', (), {})()
+    h.node, h.ex, h.proc = node, ex, p
+    h.events, h.applied = [], []
+    node.create_subscription(FailureEvent, '/failures/events', h.events.append,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    node.create_subscription(ActuatorCommand, '/actuators/applied', h.applied.append,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    h.cmd = node.create_publisher(ActuatorCommand, '/actuators/command',
+                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    h.inject = node.create_client(InjectFailure, '/failure_injector/inject')
+    h.list = node.create_client(ListActuators, '/failure_injector/list')
+    assert h.inject.wait_for_service(timeout_sec=30), p.log.read_text()
+    assert h.list.wait_for_service(timeout_sec=30)
+
+    def call(client, req):
+        fut = client.call_async(req)
+        ex.spin_until_future_complete(fut, timeout_sec=10)
+        return fut.result()
+
+    h.call = call
+    yield h
+    node.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def _wait(h, pred, timeout=10.0):
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        h.ex.spin_once(timeout_sec=0.05)
+        if pred():
+            return True
+    return False
+
+
+BAD_REQUESTS = [
+    (dict(actuator='u99', mode=1, value=0.0, now=True), 'actuator: expected one of u11'),
+    (dict(use_index=True, index=7, mode=1, now=True), 'index: expected 0..3'),
+    (dict(actuator='u11', mode=9, now=True), 'mode: expected one of 0 (healthy)'),
+    (dict(actuator='u11', mode=1, value=math.nan, now=True), 'value: expected a finite'),
+    (dict(actuator='u22', mode=5, value=1.5, now=True), 'factor in (0, 1)'),
+    (dict(actuator='u22', mode=1, value=0.0, start_time=-1.0), 'start_time: expected >= 0'),
+    # u12 sticks at 60 s by schedule: u11 too would leave group 1 without a live actuator
+    (dict(actuator='u11', mode=1, value=0.0, now=True), 'A1: group 1 has no live actuator'),
+]
+
+
+def test_inject_refusals_change_nothing(injector):
+    from ftc_msgs.msg import ActuatorCommand
+    from ftc_msgs.srv import InjectFailure, ListActuators
+    h = injector
+    before = h.call(h.list, ListActuators.Request())
+    for fields, text in BAD_REQUESTS:
+        resp = h.call(h.inject, InjectFailure.Request(**fields))
+        assert resp is not None and not resp.accepted, fields
+        assert text in resp.message, (fields, resp.message)
+    after = h.call(h.list, ListActuators.Request())
+    assert list(after.modes) == list(before.modes) == [0, 0, 0, 0]
+    assert h.events == []
+    # the applied inputs are those of healthy actuators
+    assert _wait(h, lambda: h.cmd.get_subscription_count() > 0)
+    h.cmd.publish(ActuatorCommand(step=0, names=['u11', 'u12', 'u21', 'u22'],
+                                  effort=[1.0, 1.0, 2.0, 2.0]))
+    assert _wait(h, lambda: h.applied)
+    assert list(h.applied[0].effort) == [1.0, 1.0, 2.0, 2.0]
+    assert h.events == []
+    # forced, the same A1 violation is accepted; a valid one is accepted and takes effect
+    resp = h.call(h.inject, InjectFailure.Request(actuator='u22', mode=5, value=0.5, now=True))
+    assert resp.accepted, resp.message
+    h.cmd.publish(ActuatorCommand(step=1, names=['u11', 'u12', 'u21', 'u22'],
+                                  effort=[1.0, 1.0, 2.0, 2.0]))
+    assert _wait(h, lambda: len(h.applied) >= 2 and h.events)
+    assert list(h.applied[1].effort) == [1.0, 1.0, 2.0, 1.0]
+    assert h.events[0].actuator == 'u22' and h.events[0].source == 1
+    forced = h.call(h.inject, InjectFailure.Request(actuator='u11', mode=1, now=True,
+                                                    force=True))
+    assert forced.accepted and 'forced' in forced.message
+
+
+# -- bad input to the nodes ---------------------------------------------------------------
+
+def test_rejected_params_file_stops_the_node_with_the_loaders_message(tmp_path, domain_id):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(KAMALI.read_text().replace('a_m: [1.0, 1.0]', 'a_m: [1.0, -1.0]'))
+    proc = subprocess.run([node_exe('plant_sim'), '--ros-args', '--params-file', str(bad)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert 'reference.a_m' in proc.stdout + proc.stderr
+
+
+def _plant_harness(procs, domain_id, mode):
+    p = procs.start([node_exe('plant_sim'), '--ros-args', '--params-file', KAMALI, '-p',
+                     f'graph.mode:={mode}', '-p', 'scenario.dt:=0.01'], f'plant_{mode}')
+    import rclpy
+    from ftc_msgs.msg import ActuatorCommand, PlantState
+    from ftc_ros.nodes.common import control_qos
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('tester', context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    states = []
+    node.create_subscription(PlantState, '/plant/state', states.append, control_qos(mode))
+    pub = node.create_publisher(ActuatorCommand, '/actuators/applied', control_qos(mode))
+    return p, ctx, node, ex, states, pub
+
+
+def test_lockstep_bad_message_ends_run_with_clear_status(procs, domain_id):
+    import rclpy
+    from ftc_msgs.msg import ActuatorCommand, PlantState
+    p, ctx, node, ex, states, pub = _plant_harness(procs, domain_id, 'lockstep')
+    try:
+        t_end = time.monotonic() + 30
+        while not states and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        assert states and states[0].step == 0, p.log.read_text()
+        pub.publish(ActuatorCommand(step=0, names=['u11'], effort=[1.0]))   # 1 of 4 values
+        while states[-1].status == PlantState.STATUS_RUNNING and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        assert states[-1].status == PlantState.STATUS_ERROR
+        assert p.wait(10) == 0
+        assert 'expected 4 finite values' in p.log.read_text()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_realtime_bad_message_is_dropped_with_a_warning(procs, domain_id):
+    import rclpy
+    from ftc_msgs.msg import ActuatorCommand
+    p, ctx, node, ex, states, pub = _plant_harness(procs, domain_id, 'realtime')
+    try:
+        t_end = time.monotonic() + 30
+        while len(states) < 5 and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        assert states, p.log.read_text()
+        for _ in range(5):
+            pub.publish(ActuatorCommand(step=states[-1].step, names=['u11'] * 4,
+                                        effort=[1.0, math.inf, 0.0, 0.0]))
+            ex.spin_once(timeout_sec=0.05)
+        k = states[-1].step
+        while states[-1].step < k + 20 and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.05)
+        assert states[-1].step >= k + 20 and states[-1].status == 0
+        assert p.poll() is None
+        assert 'dropped actuators/applied' in p.log.read_text()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
