@@ -111,3 +111,17 @@ def pattern_checker(scn):
         return arms_checker(scn)
     from .assumptions import kamali_pattern_check
     return lambda modes, eff: kamali_pattern_check(scn, modes, eff)
+
+
+def warm_up(scn, kind=None) -> None:
+    """Run one closed-loop step on throw-away roles so every kernel is compiled (or loaded
+    from numba's cache) before a node starts: a realtime loop must not wait for the JIT.
+    """
+    plant, act, ref, ctrl = make_roles(scn, kind)
+    x, y, y_dot = plant.state()
+    r, ym, ymd, ymdd = ref.step()
+    v, _ = ctrl.step(np.array(x), np.array(y), np.array(y_dot), np.array(r), np.array(ym),
+                     np.array(ymd), np.array(ymdd))
+    ctrl.estimate_norms()
+    u = act.step(np.array(v))
+    plant.step(np.array(u))

@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from ftc_msgs.msg import ActuatorCommand, ControllerStatus, PlantState, ReferenceState
 from rclpy.node import Node
 
-from ..core.roles import make_roles
+from ..core.roles import make_roles, warm_up
 from .common import (Diagnostics, ReadyReporter, control_qos, finite_vector, float_array,
                      graph_parameters, run_node, scenario_from_parameters)
 
@@ -26,6 +26,7 @@ class AdaptiveController(Node):
         super().__init__('adaptive_controller')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
+        warm_up(self.scn)
         self.mode = self.g['graph.mode']
         plant, act, ref, self.ctrl = make_roles(self.scn)
         self.names = list(act.names)

@@ -23,7 +23,7 @@ from rclpy.node import Node
 from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE_EXPIRED,
                               SOURCE_NAMES,
                               SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
-from ..core.roles import make_roles, pattern_checker
+from ..core.roles import make_roles, warm_up, pattern_checker
 from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
                      graph_parameters, latched_qos, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
@@ -38,6 +38,7 @@ class FailureInjector(Node):
         super().__init__('failure_injector')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
+        warm_up(self.scn)
         self.mode = self.g['graph.mode']
         _, self.layer, _, _ = make_roles(self.scn)
         self.check = pattern_checker(self.scn)

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..core.plant import STATUS_OK, STATUS_TEXT
-from ..core.roles import make_roles
+from ..core.roles import make_roles, warm_up
 from ..core.timebase import steps_for
 from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
                      graph_parameters, run_node, scenario_from_parameters, stamp_from_ns, wall)
@@ -31,6 +31,7 @@ class PlantSim(Node):
         super().__init__('plant_sim')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
+        warm_up(self.scn)
         self.mode = self.g['graph.mode']
         self.plant, act, _, _ = make_roles(self.scn)
         self.N = len(act.names)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
-from ..core.roles import make_roles
+from ..core.roles import make_roles, warm_up
 from .common import (Diagnostics, StartGate, control_qos, float_array, graph_parameters, run_node,
                      scenario_from_parameters, stamp_from_ns)
 
@@ -21,6 +21,7 @@ class ReferenceModelNode(Node):
         super().__init__('reference_model')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
+        warm_up(self.scn)
         self.mode = self.g['graph.mode']
         _, _, self.ref, _ = make_roles(self.scn)
         qos = control_qos(self.mode)
