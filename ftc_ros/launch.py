@@ -350,26 +350,35 @@ def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
     return res
 
 
+DEMO_SETS = ['scenario.dt=0.002', 'scenario.duration=30.0', 'failures.times=[10.0, 20.0]']
+DEMO_INJECT = 20.0
+
+
 def demo(out: Optional[str]) -> int:
     """The README's main job: Kamali 2017 through the node graph in lockstep.
 
-    The 200 s scenario at dt = 2 ms (100 000 steps) runs through the four nodes
-    and the recorder; the second failure (u21 stuck at 0.5 at t = 100 s) is
-    taken out of the schedule and injected through the injector's ``~/inject``
-    service while the run goes.
+    The scenario of config/kamali2017.yaml at dt = 2 ms for 30 s (15 000 steps)
+    with its two failures moved to 10 s and 20 s, so the run fits in about a
+    minute: the four nodes and the recorder as separate processes; the second
+    failure (u21 stuck at 0.5) is taken out of the schedule and injected
+    through the injector's ``~/inject`` service while the run goes. Bag,
+    report (with the offline baselines beside it) and run.json are written.
     """
     from .cli import _find_config, _prepare_out
     from .report import summary_text
     from .scenario import load_scenario
     cfg = _find_config('kamali2017.yaml', Path(__file__).resolve().parent)
-    scn = load_scenario(cfg, ['scenario.dt=0.002', 'scenario.duration=200.0'])
+    scn = load_scenario(cfg, DEMO_SETS)
     outp = _prepare_out(out, 'demo')
-    metrics = run_graph(scn, outp, mode='lockstep', inject=[100.0])
+    print(f'ftc_ros demo: {scn.name} through the node graph (lockstep), '
+          f'{" ".join(DEMO_SETS)}; u21 injected by service at {DEMO_INJECT:g} s; out: {outp}')
+    metrics = run_graph(scn, outp, mode='lockstep', inject=[DEMO_INJECT])
     print(summary_text(metrics))
     run = metrics['run']
+    inj = run['injected_by_service']
     print(f'graph: {run["steps"]} steps in {run["wall_s_run"]:.1f} s '
-          f'({run["steps_per_s"]:.0f} steps/s), failure injected by service: '
-          f'{run["injected_by_service"][0]["message"] if run["injected_by_service"] else "-"}')
+          f'({run["steps_per_s"]:.0f} steps/s, {run["wall_s_total"]:.0f} s with start-up); '
+          f'by service: {inj[0]["message"] if inj else "-"}')
     print(f'bag:    {outp / "bag"}\nreport: {outp / "report"}')
     return 0 if metrics.get('status') == 'ok' else 1
 

@@ -275,3 +275,15 @@ def test_realtime_bad_message_is_dropped_with_a_warning(procs, domain_id):
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+def test_cli_inject_and_actuators_call_the_services(injector):
+    env = {'ROS_DOMAIN_ID': os.environ['ROS_DOMAIN_ID']}
+    ok = ftc_ros('inject', '--actuator', 'u22', '--mode', 'loe', '--value', '0.5', env=env,
+                 timeout=120)
+    assert ok.returncode == 0 and 'accepted' in ok.stdout, ok.stdout + ok.stderr
+    bad = ftc_ros('inject', '--actuator', 'u22', '--mode', 'loe', '--value', '2.0', env=env,
+                  timeout=120)
+    assert bad.returncode == 1 and 'factor in (0, 1)' in bad.stdout
+    lst = ftc_ros('actuators', env=env, timeout=120)
+    assert lst.returncode == 0 and 'u22' in lst.stdout
