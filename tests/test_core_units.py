@@ -68,15 +68,13 @@ def test_delay_buffer_against_analytic_solution_and_order_four():
             assert pl.step([0.0], d3, f3) == 0
         errs.append(abs(pl.x[0] - _analytic_delay_solution(2.0)))
     assert errs[-1] < 1e-9
-    # piecewise-polynomial solution: RK4 + Hermite are exact up to round-off here;
-    # use a sinusoidal history-free case for the order instead
-    pl_errs = []
+    # that solution is piecewise polynomial (RK4 + Hermite reproduce it to round-off);
+    # the order is measured on a time-varying delay with a smooth forcing instead:
+    # x' = -x(t - d(t)) + f(t), d(t) = 1 + 0.5 sin(t), against a fine run
     ref = _sine_delay_run(625_000)
-    for dt_ns in (20_000_000, 10_000_000, 5_000_000):
-        # x' = -x(t - d(t)) + sin(t) with d(t) = 1 + 0.5 sin(t): compare with a fine run
-        pl_errs.append(_sine_delay_run(dt_ns) - _sine_delay_run(1_250_000))
+    pl_errs = [_sine_delay_run(dt_ns) - ref for dt_ns in (20_000_000, 10_000_000, 5_000_000)]
     ratios = [abs(pl_errs[i] / pl_errs[i + 1]) for i in range(2)]
-    assert all(r > 10 for r in ratios), ratios      # order 4 gives 16
+    assert all(r > 12 for r in ratios), ratios      # order 4 gives 16
 
 
 def _sine_delay_run(dt_ns, T=3.0):

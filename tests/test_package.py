@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import CONFIG, KAMALI, node_exe
+from conftest import CONFIG, KAMALI
 
 EXECUTABLES = ['plant_sim', 'failure_injector', 'adaptive_controller', 'reference_model',
                'bag_recorder', 'bag_player', 'ftc-ros']
@@ -29,7 +29,7 @@ def test_executable_resolves_like_ros2_run_and_starts_with_help(exe):
     assert proc.stdout.strip()
 
 
-ECHO = r'''
+ECHO = r"""
 import sys, rclpy
 from rclpy.node import Node
 from ftc_msgs.msg import PlantState, FailureEvent
@@ -52,7 +52,7 @@ try:
     rclpy.spin(n)
 except Exception:
     pass
-'''
+"""
 
 
 def test_messages_and_inject_service_round_trip_between_processes(procs, domain_id, tmp_path):

@@ -19,7 +19,21 @@ if os.environ.get('FTC_ROS_NO_JIT') == '1':  # pragma: no cover - debugging aid
             return args[0]
         return lambda f: f
 else:
+    import hashlib
+    from pathlib import Path
+
     import numba
+
+    # numba keys a cached kernel on its own file only: a cached caller keeps stale copies
+    # of kernels it calls from other modules. One cache directory per content hash of
+    # all kernel sources makes any edit start a fresh cache.
+    if not os.environ.get('FTC_ROS_NUMBA_SHARED_CACHE'):
+        _h = hashlib.sha256()
+        for _f in sorted(Path(__file__).resolve().parent.glob('*.py')):
+            _h.update(_f.read_bytes())
+        _base = os.environ.get('NUMBA_CACHE_DIR') or str(
+            Path(os.environ.get('XDG_CACHE_HOME', Path.home() / '.cache')) / 'ftc_ros' / 'numba')
+        numba.config.CACHE_DIR = str(Path(_base) / _h.hexdigest()[:16])
 
     def njit(*args, **kwargs):
         """numba.njit with on-disk caching and no fast-math."""

@@ -29,6 +29,11 @@ class KamaliPlantRole:
         """Current step."""
         return self.p.k
 
+    def status_text(self, code: int) -> str:
+        """Why the plant stopped, for a STATUS_* code."""
+        from .plant import STATUS_TEXT
+        return STATUS_TEXT.get(code, f'plant error {code}')
+
     def state(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x_k, y_k, y_dot_k) -- y_dot empty for this plant."""
         y = np.empty(self.p.C.shape[0])
@@ -114,8 +119,10 @@ def pattern_checker(scn):
 
 
 def warm_up(scn, kind=None) -> None:
-    """Run one closed-loop step on throw-away roles so every kernel is compiled (or loaded
-    from numba's cache) before a node starts: a realtime loop must not wait for the JIT.
+    """Run one closed-loop step on throw-away roles, compiling every kernel.
+
+    Compiled, or loaded from numba's cache, before a node starts: a realtime loop
+    must not wait for the JIT.
     """
     plant, act, ref, ctrl = make_roles(scn, kind)
     x, y, y_dot = plant.state()

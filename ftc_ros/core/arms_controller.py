@@ -1,0 +1,498 @@
+"""Adaptive actuator-failure compensation for cooperating manipulators, eq. (10)-(16).
+
+Filtered errors (eq. (10)), with x_cd the reference pose from the reference model:
+
+    e_z = x_c - x_cd,   r_z = e_z' + Lambda e_z,   v_z = x_cd' - Lambda e_z,
+    v_z' = x_cd'' - Lambda e_z'                        (e_z' = x_c' - x_cd' is measured)
+
+Failure patterns sigma_p (p = 1 .. N_p): every set of up to n m - n_c failed
+actuators, less those pruned for the geometry and the reference path
+(:func:`build_pattern_set`). With E_(p) = (I - sigma_p) E and its
+pseudo-inverse H_p = E_(p) (E_(p)^T E_(p))^-1 (n m x n_c; the rows of the
+failed actuators are zero), the regressor of eq. (13) is
+Y = [H_1 Y_z, ..., H_Np Y_z], H = [H_1, ..., H_Np]. Control law, eq. (13),
+for each actuator j (rows j of Y and H):
+
+    v_j = sum_p ( H_p[j] Y_z theta_jp - H_p[j] rho_jp - sum_l H_p[j, l] K_jpl r_zl )
+
+Update laws, eq. (14)-(16), with E_(j) the j-th row of E (signs chosen so
+that, with the matching values theta_jp* = theta_z, rho_jp* = E^T sigma tau_bar,
+K_jpl* = K_0l for the true pattern p and 0 for all others, the Lyapunov
+function (18) has V' = -r_z^T K_0 r_z, eq. (20)):
+
+    theta_jp' = -Gamma_theta (H_p[j] Y_z)^T (E_(j) r_z)          (14)
+    rho_jp'   = +Gamma_rho H_p[j]^T (E_(j) r_z)                  (15)
+    K_jpl'    = +gamma_K H_p[j, l] r_zl (E_(j) r_z)              (16)
+
+Derivation: the closed loop (17) is D' r_z' + C' r_z = -K_0 r_z +
+sum_{j live} E_(j)^T (Y_j theta~_j - H_j rho~_j - H_j K~_j r_z), and each term
+r_z^T E_(j)^T (...) of V' is cancelled by the matching update term.
+
+Estimates advance by Euler over [t_k, t_k + dt] with the step's signals held
+(first order in dt), semi-implicitly: the estimates are advanced first and
+v_k uses the advanced estimates. (The explicit order -- v_k from the old
+estimates -- grows a 20-30 Hz discrete-time oscillation for useful gains,
+docs/cooperating_arms.md.) The estimates of
+a failed actuator keep adapting ("virtually", as the paper says); the
+estimates of pattern p for an actuator j that fails in p never move (their
+regressor row is zero).
+
+Baseline (``computed_torque``): failure-unaware computed-torque control with
+the true model and the same gains, the torque distributed over all n m
+actuators by the pseudo-inverse of E^T:
+
+    tau = E (E^T E)^-1 (D' (x_cd'' - Lambda e_z') + C' v_z + g' - K_0 r_z)
+        = H_healthy (Y_z theta_z - K_0 r_z)
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .actuators import FAILED_MODES, LOSS_OF_EFFECTIVENESS, MODE_NAMES
+from .jit import njit
+from .manipulators import STATUS_OK, STATUS_TEXT, ArmsModel, arms_kinematics, inv3, \
+    task_regressor
+
+KIND_ADAPTIVE, KIND_COMPUTED_TORQUE = 0, 1
+KIND_NAMES = {'adaptive': KIND_ADAPTIVE, 'computed_torque': KIND_COMPUTED_TORQUE}
+
+
+@njit
+def _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz):
+    """e_z, e_z', r_z, v_z, v_z' of eq. (10)."""
+    for a in range(3):
+        e[a] = x[a] - ym[a]
+        ed[a] = x[3 + a] - ymd[a]
+        r[a] = ed[a] + lam[a] * e[a]
+        vz[a] = ymd[a] - lam[a] * e[a]
+        dvz[a] = ymdd[a] - lam[a] * ed[a]
+
+
+@njit
+def pattern_pinv(E, live, Hp):
+    """H_p = E_(p) (E_(p)^T E_(p))^-1 for every pattern (live: (Np, nm) 0/1 masks).
+
+    Hp: (Np, nm, 3). Returns the smallest |det(E_(p)^T E_(p))| met (0 when singular).
+    """
+    Np = live.shape[0]
+    N = E.shape[0]
+    G = np.empty((3, 3))
+    Gi = np.empty((3, 3))
+    dmin = np.inf
+    for p in range(Np):
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for j in range(N):
+                    if live[p, j] != 0.0:
+                        acc += E[j, a] * E[j, b]
+                G[a, b] = acc
+        det = inv3(G, Gi)
+        if abs(det) < dmin:
+            dmin = abs(det)
+        if det == 0.0:
+            for j in range(N):
+                for a in range(3):
+                    Hp[p, j, a] = 0.0
+            continue
+        for j in range(N):
+            for a in range(3):
+                if live[p, j] != 0.0:
+                    Hp[p, j, a] = E[j, 0] * Gi[0, a] + E[j, 1] * Gi[1, a] + E[j, 2] * Gi[2, a]
+                else:
+                    Hp[p, j, a] = 0.0
+    return dmin
+
+
+@njit
+def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, live,
+                       theta, rho, kh, g_theta, g_rho, g_k, adapting, v):
+    """One control step of eq. (10), (13)-(16). Writes v (n m); advances the estimates.
+
+    x = (x_c, x_c'); ym, ymd, ymdd = x_cd, x_cd', x_cd''; live: (Np, nm) masks
+    1 - sigma_p; theta (nm, Np, n_theta), rho (nm, Np, 3), kh (nm, Np, 3).
+    Returns a STATUS_* code of the kinematics (v = 0 when it is not ok).
+    """
+    m = lengths.shape[0]
+    n = lengths.shape[1]
+    N = m * n
+    Np = live.shape[0]
+    nt = theta.shape[2]
+    e = np.empty(3)
+    ed = np.empty(3)
+    r = np.empty(3)
+    vz = np.empty(3)
+    dvz = np.empty(3)
+    _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz)
+    q = np.empty((m, n))
+    dq = np.empty((m, n))
+    th = np.empty((m, n))
+    dth = np.empty((m, n))
+    E = np.empty((N, 3))
+    Ed = np.empty((N, 3))
+    st = arms_kinematics(x[0:3], x[3:6], geo, lengths, sing_tol, q, dq, th, dth, E, Ed)
+    if st != STATUS_OK:
+        for j in range(N):
+            v[j] = 0.0
+        return st
+    Yz = np.empty((3, nt))
+    task_regressor(vz, dvz, th, dth, E, Ed, lengths, gravity, Yz)
+    Hp = np.empty((Np, N, 3))
+    pattern_pinv(E, live, Hp)
+    z = np.empty(nt)
+    for j in range(N):
+        s_j = E[j, 0] * r[0] + E[j, 1] * r[1] + E[j, 2] * r[2]      # E_(j) r_z
+        acc = 0.0
+        for p in range(Np):
+            if live[p, j] == 0.0:
+                continue
+            h0 = Hp[p, j, 0]
+            h1 = Hp[p, j, 1]
+            h2 = Hp[p, j, 2]
+            th_jp = theta[j, p]
+            rh = rho[j, p]
+            kk = kh[j, p]
+            for c in range(nt):
+                z[c] = h0 * Yz[0, c] + h1 * Yz[1, c] + h2 * Yz[2, c]   # (H_p[j] Y_z)_c
+            if adapting:
+                # semi-implicit Euler: the estimates advance first (signals of t_k held),
+                # the command uses the advanced estimates
+                gs = dt * s_j
+                for c in range(nt):
+                    th_jp[c] -= gs * g_theta[c] * z[c]                  # eq. (14)
+                rh[0] += gs * g_rho[0] * h0                            # eq. (15)
+                rh[1] += gs * g_rho[1] * h1
+                rh[2] += gs * g_rho[2] * h2
+                kk[0] += gs * g_k[0] * h0 * r[0]                        # eq. (16)
+                kk[1] += gs * g_k[1] * h1 * r[1]
+                kk[2] += gs * g_k[2] * h2 * r[2]
+            yth = 0.0
+            for c in range(nt):
+                yth += z[c] * th_jp[c]
+            acc += (yth - (h0 * rh[0] + h1 * rh[1] + h2 * rh[2])
+                    - (h0 * kk[0] * r[0] + h1 * kk[1] * r[1] + h2 * kk[2] * r[2]))
+        v[j] = acc
+    return STATUS_OK
+
+
+@njit
+def arms_computed_torque_step(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, k0,
+                              theta_true, v):
+    """Failure-unaware computed torque with the true model: v = H_healthy (Y_z theta - K_0 r_z)."""
+    m = lengths.shape[0]
+    n = lengths.shape[1]
+    N = m * n
+    nt = theta_true.shape[0]
+    e = np.empty(3)
+    ed = np.empty(3)
+    r = np.empty(3)
+    vz = np.empty(3)
+    dvz = np.empty(3)
+    _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz)
+    q = np.empty((m, n))
+    dq = np.empty((m, n))
+    th = np.empty((m, n))
+    dth = np.empty((m, n))
+    E = np.empty((N, 3))
+    Ed = np.empty((N, 3))
+    st = arms_kinematics(x[0:3], x[3:6], geo, lengths, sing_tol, q, dq, th, dth, E, Ed)
+    if st != STATUS_OK:
+        for j in range(N):
+            v[j] = 0.0
+        return st
+    Yz = np.empty((3, nt))
+    task_regressor(vz, dvz, th, dth, E, Ed, lengths, gravity, Yz)
+    f = np.empty(3)
+    for a in range(3):
+        acc = -k0[a] * r[a]
+        for c in range(nt):
+            acc += Yz[a, c] * theta_true[c]
+        f[a] = acc
+    live = np.ones((1, N))
+    Hp = np.empty((1, N, 3))
+    pattern_pinv(E, live, Hp)
+    for j in range(N):
+        v[j] = Hp[0, j, 0] * f[0] + Hp[0, j, 1] * f[1] + Hp[0, j, 2] * f[2]
+    return STATUS_OK
+
+
+@njit
+def arms_estimate_norms(theta, rho, kh, out):
+    """||theta_j||, ||rho_j||, ||K_j|| per actuator j (out: 3 N, in that order)."""
+    N = theta.shape[0]
+    for j in range(N):
+        a = 0.0
+        for p in range(theta.shape[1]):
+            for c in range(theta.shape[2]):
+                a += theta[j, p, c] * theta[j, p, c]
+        out[j] = np.sqrt(a)
+        b = 0.0
+        c2 = 0.0
+        for p in range(rho.shape[1]):
+            for c in range(3):
+                b += rho[j, p, c] * rho[j, p, c]
+                c2 += kh[j, p, c] * kh[j, p, c]
+        out[N + j] = np.sqrt(b)
+        out[2 * N + j] = np.sqrt(c2)
+
+
+# --------------------------------------------------------------------------- pattern set
+
+def failure_label(names: Sequence[str], failed: Sequence[int]) -> str:
+    """'no failure' or 'arm1_joint3 + arm2_joint2'."""
+    return ' + '.join(names[j] for j in failed) if len(failed) else 'no failure'
+
+
+@dataclass
+class PrunedPattern:
+    """A failure pattern left out of the controller's set, and why."""
+
+    failed: Tuple[int, ...]
+    label: str
+    ratio: float          # min over the path of s_min / s_max of E^T (I - sigma)
+    t: float              # where the minimum was met (s)
+
+
+@dataclass
+class PatternSet:
+    """The failure patterns the adaptive law carries (index 0: no failure)."""
+
+    names: List[str]
+    n_c: int
+    max_failures: int
+    threshold: float
+    failed: List[Tuple[int, ...]]
+    ratios: np.ndarray                         # min conditioning ratio of each kept pattern
+    pruned: List[PrunedPattern] = field(default_factory=list)
+    samples: int = 0
+
+    @property
+    def N(self) -> int:
+        """Number of patterns kept."""
+        return len(self.failed)
+
+    @property
+    def live(self) -> np.ndarray:
+        """(N_p, n m) masks 1 - sigma_p."""
+        out = np.ones((len(self.failed), len(self.names)))
+        for p, f in enumerate(self.failed):
+            out[p, list(f)] = 0.0
+        return out
+
+    @property
+    def labels(self) -> List[str]:
+        """Readable pattern labels."""
+        return [failure_label(self.names, f) for f in self.failed]
+
+    def index_of(self, failed: Sequence[int]) -> int:
+        """Index of the pattern with exactly these failed actuators, -1 if not in the set."""
+        key = tuple(sorted(int(j) for j in failed))
+        try:
+            return self.failed.index(key)
+        except ValueError:
+            return -1
+
+    def allowed(self, modes: Sequence[int]) -> Tuple[bool, str]:
+        """Whether the adaptive law covers the failure set given by actuator modes.
+
+        Actuators in a failed mode (stuck, lock, float, hard-over) count as
+        failed; loss of effectiveness keeps an actuator live (outside the
+        paper's failure model, so noted in the message).
+        """
+        failed = tuple(j for j, md in enumerate(modes) if int(md) in FAILED_MODES)
+        label = failure_label(self.names, failed)
+        live = len(self.names) - len(failed)
+        if live < self.n_c:
+            return False, (f'pattern [{label}] leaves {live} working actuators, fewer than '
+                           f'n_c = {self.n_c}')
+        if len(failed) > self.max_failures:
+            return False, (f'pattern [{label}] has {len(failed)} failures, more than the '
+                           f'{self.max_failures} the controller carries')
+        for pp in self.pruned:
+            if pp.failed == failed:
+                return False, (f'pattern [{label}] was pruned: E^T (I - sigma) is near rank '
+                               f'loss on the path (s_min/s_max = {pp.ratio:.3g} at t = '
+                               f'{pp.t:.3f} s, threshold {self.threshold:g})')
+        if self.index_of(failed) < 0:
+            return False, f"pattern [{label}] is not in the controller's pattern set"
+        notes = []
+        loe = [self.names[j] for j, md in enumerate(modes) if int(md) == LOSS_OF_EFFECTIVENESS]
+        if loe:
+            notes.append(f'loss of effectiveness on {", ".join(loe)} is outside the paper\'s '
+                         f'failure model')
+        msg = f"pattern [{label}] is in the controller's set"
+        return True, msg + ('; ' + '; '.join(notes) if notes else '')
+
+    def text(self) -> str:
+        """Summary: kept and pruned patterns."""
+        total = self.N + len(self.pruned)
+        lines = [f'{self.N} of {total} failure patterns kept (up to {self.max_failures} '
+                 f'failures; pruned where s_min/s_max of E^T (I - sigma) < {self.threshold:g} '
+                 f'on {self.samples} path samples)']
+        for pp in self.pruned:
+            lines.append(f'  pruned [{pp.label}]: s_min/s_max = {pp.ratio:.3g} at t = '
+                         f'{pp.t:.3f} s')
+        return '\n'.join(lines)
+
+
+def candidate_patterns(N: int, max_failures: int):
+    """Every failed set of size 0 .. max_failures, smallest first."""
+    for k in range(max_failures + 1):
+        yield from itertools.combinations(range(N), k)
+
+
+@njit
+def _path_E(poses, geo, lengths, sing_tol, out, status):
+    """E at every sampled pose (zero velocity); status[s] the kinematics code of sample s."""
+    m = lengths.shape[0]
+    n = lengths.shape[1]
+    q = np.empty((m, n))
+    dq = np.empty((m, n))
+    th = np.empty((m, n))
+    dth = np.empty((m, n))
+    Ed = np.empty((m * n, 3))
+    zero = np.zeros(3)
+    for s in range(poses.shape[0]):
+        status[s] = arms_kinematics(poses[s], zero, geo, lengths, sing_tol, q, dq, th, dth,
+                                    out[s], Ed)
+
+
+def path_jacobians(model: ArmsModel, t: np.ndarray, poses: np.ndarray):
+    """(E (K, nm, 3) at the sampled poses, [(t, status text) where the kinematics fail])."""
+    poses = np.ascontiguousarray(poses, dtype=float)
+    out = np.zeros((poses.shape[0], model.N, 3))
+    status = np.zeros(poses.shape[0], dtype=np.int64)
+    _path_E(poses, model.geo, model.lengths, model.sing_tol, out, status)
+    bad = [(float(t[s]), STATUS_TEXT[int(status[s])]) for s in np.flatnonzero(status)]
+    out[status != 0] = 0.0
+    return out, bad
+
+
+def build_pattern_set(model: ArmsModel, names: Sequence[str], t: np.ndarray,
+                      poses: np.ndarray, max_failures: int, threshold: float) -> PatternSet:
+    """Patterns of up to max_failures failures, pruned along the sampled path.
+
+    A pattern is dropped when, at some sample, s_min / s_max of E^T (I - sigma)
+    (n_c x n m) falls below ``threshold``: there the pseudo-inverse H_p blows
+    up (rank loss) and the paper's assumption that every pattern keeps
+    E^T (I - sigma) full row rank fails.
+    """
+    Es, _ = path_jacobians(model, t, poses)
+    N = model.N
+    kept = []
+    ratios = []
+    pruned = []
+    for f in candidate_patterns(N, max_failures):
+        live = [j for j in range(N) if j not in f]
+        if len(live) < 3:
+            continue
+        sv = np.linalg.svd(Es[:, live, :], compute_uv=False)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            rat = np.where(sv[:, 0] > 0, sv[:, -1] / sv[:, 0], 0.0)
+        i = int(np.argmin(rat))
+        if rat[i] < threshold:
+            pruned.append(PrunedPattern(tuple(f), failure_label(names, f), float(rat[i]),
+                                        float(t[i])))
+        else:
+            kept.append(tuple(f))
+            ratios.append(float(rat[i]))
+    return PatternSet(list(names), 3, int(max_failures), float(threshold), kept,
+                      np.asarray(ratios), pruned, int(poses.shape[0]))
+
+
+# --------------------------------------------------------------------------- controller
+
+class ArmsController:
+    """Estimates and gains of eq. (13)-(16) (or the computed-torque baseline).
+
+    :meth:`step` is the per-step function; :meth:`pattern_allowed` is what the
+    failure injector asks before applying a failure.
+    """
+
+    def __init__(self, model: ArmsModel, patterns: PatternSet, lam, k0, gamma_theta, gamma_rho,
+                 gamma_k, dt_ns: int, kind: str = 'adaptive', theta0: Optional[np.ndarray] = None,
+                 adapt: bool = True):
+        self.model = model
+        self.patterns = patterns
+        self.kind = kind
+        self.kind_id = KIND_NAMES[kind]
+        self.dt_ns = int(dt_ns)
+        self.dt = self.dt_ns / 1e9
+        self.lam = np.asarray(lam, float).copy()
+        self.k0 = np.asarray(k0, float).copy()
+        nt = model.n_theta
+        self.g_theta = np.broadcast_to(np.asarray(gamma_theta, float), (nt,)).copy()
+        self.g_rho = np.broadcast_to(np.asarray(gamma_rho, float), (3,)).copy()
+        self.g_k = np.broadcast_to(np.asarray(gamma_k, float), (3,)).copy()
+        self.live = np.ascontiguousarray(patterns.live)
+        N, Np = model.N, patterns.N
+        self.theta = np.zeros((N, Np, nt))
+        self.rho = np.zeros((N, Np, 3))
+        self.kh = np.zeros((N, Np, 3))
+        # matching values of the healthy pattern (index 0): theta_z, rho = 0, K = K_0
+        self.theta[:, 0, :] = model.theta if theta0 is None else np.asarray(theta0, float)
+        self.kh[:, 0, :] = self.k0
+        self.theta_true = model.theta.copy()
+        self.adapt = bool(adapt)
+        self.k = 0
+        self.status = STATUS_OK
+
+    @property
+    def N(self) -> int:
+        """Number of actuators."""
+        return self.model.N
+
+    @property
+    def estimate_names(self) -> List[str]:
+        """Names of the estimate norms (ControllerStatus.estimate_norms)."""
+        names = self.patterns.names
+        return ([f'theta_{a}' for a in names] + [f'rho_{a}' for a in names]
+                + [f'k_{a}' for a in names])
+
+    def estimate_norms(self) -> np.ndarray:
+        """||theta_j||, ||rho_j||, ||K_j|| per actuator."""
+        out = np.empty(3 * self.N)
+        arms_estimate_norms(self.theta, self.rho, self.kh, out)
+        return out
+
+    @property
+    def state_size(self) -> int:
+        """Number of adaptive states."""
+        return self.theta.size + self.rho.size + self.kh.size
+
+    def pattern_allowed(self, modes) -> Tuple[bool, str]:
+        """(allowed, message) for the failure set the actuator modes describe."""
+        if self.kind_id == KIND_COMPUTED_TORQUE:
+            return True, 'computed-torque baseline: failure-unaware, every pattern accepted'
+        return self.patterns.allowed(modes)
+
+    def step(self, x, ym, ymd, ymdd, v: Optional[np.ndarray] = None) -> np.ndarray:
+        """Per-step function: command v_k (n m) from x_k = (x_c, x_c') and the reference."""
+        if v is None:
+            v = np.empty(self.N)
+        md = self.model
+        x = np.asarray(x, dtype=float)
+        ym = np.asarray(ym, dtype=float)
+        ymd = np.asarray(ymd, dtype=float)
+        ymdd = np.asarray(ymdd, dtype=float)
+        if self.kind_id == KIND_ADAPTIVE:
+            self.status = arms_adaptive_step(
+                self.dt, x, ym, ymd, ymdd, md.geo, md.lengths, md.gravity, md.sing_tol,
+                self.lam, self.live, self.theta, self.rho, self.kh, self.g_theta, self.g_rho,
+                self.g_k, self.adapt, v)
+        else:
+            self.status = arms_computed_torque_step(
+                x, ym, ymd, ymdd, md.geo, md.lengths, md.gravity, md.sing_tol, self.lam,
+                self.k0, self.theta_true, v)
+        self.k += 1
+        return v
+
+
+def mode_label(names: Sequence[str], modes: Sequence[int]) -> str:
+    """'no failure' or 'arm2_joint2 float'."""
+    parts = [f'{names[j]} {MODE_NAMES[int(md)]}' for j, md in enumerate(modes) if int(md) != 0]
+    return ', '.join(parts) if parts else 'no failure'
