@@ -286,3 +286,46 @@ def test_cli_inject_and_actuators_call_the_services(injector):
     assert bad.returncode == 1 and 'factor in (0, 1)' in bad.stdout
     lst = ftc_ros('actuators', env=env, timeout=120)
     assert lst.returncode == 0 and 'u22' in lst.stdout
+
+
+ARMS = KAMALI.parent / 'cooperating_arms.yaml'
+ARMS_STUCK = KAMALI.parent / 'cooperating_arms_stuck.yaml'
+
+
+def test_arms_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
+    from ftc_ros.core.arms_engine import run_offline as arms_offline
+    from ftc_ros.scenario import load_any_scenario
+    out = tmp_path / 'arms'
+    sets = ['scenario.duration=5.0']
+    proc = ftc_ros('run', ARMS, '--mode', 'lockstep', '--out', out, '--no-baselines',
+                   '--domain-id', domain_id, '--set', sets[0])
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    scn = load_any_scenario(ARMS, sets)
+    graph = result_from_bag(out / 'bag', scn, 'lockstep')
+    offline = arms_offline(scn)
+    assert graph.steps == offline.steps == 5000
+    for name in ('y', 'u', 'e', 'v', 'x'):
+        k = first_difference(getattr(graph, name), getattr(offline, name))
+        assert k is None, f'{name} differs first at step {k} (t = {k * scn.dt} s)'
+    from ftc_ros.bag import read_info
+    topics = read_info(out / 'bag')['topics']
+    assert topics['/plant/state'][1] == 5001
+
+
+def test_arms_stuck_torque_injected_by_service_stays_bounded(tmp_path, domain_id):
+    from ftc_ros.scenario import load_any_scenario
+    scn = load_any_scenario(ARMS_STUCK)
+    f = scn.failures[0]
+    out = tmp_path / 'stuck'
+    proc = ftc_ros('run', ARMS_STUCK, '--mode', 'lockstep', '--out', out, '--no-baselines',
+                   '--domain-id', domain_id, '--set', 'scenario.duration=5.0',
+                   '--inject-at', f.start_time)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    m = json.loads((out / 'report' / 'metrics.json').read_text())
+    assert m['status'] == 'ok' and m['verdict']['bounded']
+    fail = m['failures'][0]
+    assert fail['actuator'] == scn.actuator_names[f.actuator]
+    assert fail['mode'] == 'stuck' and fail['value'] == f.value and fail['source'] == 'service'
+    assert fail['time'] == f.start_time
+    assert fail['peak_error'] < 1e-3
+    assert f'{fail["actuator"]} stuck' in proc.stdout

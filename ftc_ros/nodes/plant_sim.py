@@ -17,11 +17,26 @@ from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..core.plant import STATUS_OK, STATUS_TEXT
+from ..core.plant import STATUS_OK
 from ..core.roles import make_roles, warm_up
 from ..core.timebase import steps_for
 from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
                      graph_parameters, run_node, scenario_from_parameters, stamp_from_ns, wall)
+
+
+def object_pose(y, stamp):
+    """geometry_msgs/PoseStamped of a planar pose (x, y, phi) in frame 'world'."""
+    import math
+
+    from geometry_msgs.msg import PoseStamped
+    p = PoseStamped()
+    p.header.stamp = stamp
+    p.header.frame_id = 'world'
+    p.pose.position.x = float(y[0])
+    p.pose.position.y = float(y[1])
+    p.pose.orientation.z = math.sin(0.5 * float(y[2]))
+    p.pose.orientation.w = math.cos(0.5 * float(y[2]))
+    return p
 
 
 class PlantSim(Node):
@@ -44,9 +59,13 @@ class PlantSim(Node):
         self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
         self.diag = Diagnostics(self)
         self.joint_pub = None
+        self.pose_pub = None
         if hasattr(self.plant, 'joint_state'):
+            # manipulators: joint states and the object pose, for viewers (RViz, Foxglove)
+            from geometry_msgs.msg import PoseStamped
             from sensor_msgs.msg import JointState
             self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+            self.pose_pub = self.create_publisher(PoseStamped, 'object/pose', 10)
         self.sub = self.create_subscription(ActuatorCommand, 'actuators/applied', self._applied,
                                             qos)
         self.finished = False
@@ -90,6 +109,7 @@ class PlantSim(Node):
             js = self.plant.joint_state()
             js.header.stamp = msg.header.stamp
             self.joint_pub.publish(js)
+            self.pose_pub.publish(object_pose(y, msg.header.stamp))
 
     def _finish(self, status: int, text: str) -> None:
         self.status = status
@@ -104,7 +124,8 @@ class PlantSim(Node):
     def _advance(self, u: np.ndarray) -> None:
         st = self.plant.step(u)
         if st != STATUS_OK:
-            self._finish(PlantState.STATUS_DIVERGED, STATUS_TEXT.get(st, 'plant error'))
+            self._finish(PlantState.STATUS_DIVERGED, self.plant.status_text(st)
+                         if hasattr(self.plant, 'status_text') else f'plant error {st}')
             return
         if self.plant.k >= self.K:
             self._finish(PlantState.STATUS_FINISHED, 'duration reached')
