@@ -70,7 +70,8 @@ def test_realtime_200hz_tracks_like_offline(tmp_path, domain_id):
     assert len(rt['failures']) == 2
     for f_rt, f_off in zip(rt['failures'], off['failures']):
         assert f_rt['peak_error'] < 2.0 * f_off['peak_error'], (f_rt, f_off)
-    assert rt['timing']['latency_ms']['median'] > 0
+    # the report carries the loop timing (figures, not asserted: tests do not time)
+    assert rt['timing']['latency_samples'] > 1000 and 'missed_fraction' in rt['timing']
 
 
 def test_realtime_controller_killed_watchdog_engages(tmp_path, domain_id):
@@ -329,3 +330,36 @@ def test_arms_stuck_torque_injected_by_service_stays_bounded(tmp_path, domain_id
     assert fail['time'] == f.start_time
     assert fail['peak_error'] < 1e-3
     assert f'{fail["actuator"]} stuck' in proc.stdout
+
+
+@pytest.mark.parametrize('exe', ['plant_sim', 'failure_injector', 'adaptive_controller',
+                                 'reference_model'])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_node_shuts_down_cleanly_on_signal(exe, sig, procs, domain_id):
+    import rclpy
+    p = procs.start([node_exe(exe), '--ros-args', '--params-file', KAMALI], exe)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    node = rclpy.create_node('watcher', context=ctx)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        t_end = time.monotonic() + 120
+
+        def up():
+            # the node is fully built once its /diagnostics publisher exists
+            if exe not in node.get_node_names():
+                return False
+            pubs = node.get_publisher_names_and_types_by_node(exe, '/')
+            return any(name == '/diagnostics' for name, _ in pubs)
+
+        while not up() and time.monotonic() < t_end:
+            ex.spin_once(timeout_sec=0.1)
+        assert up(), p.log.read_text()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    p.send_signal(sig)
+    assert p.wait(20) == 0
+    text = p.log.read_text()
+    assert 'Traceback' not in text and 'Error' not in text, text

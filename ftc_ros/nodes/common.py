@@ -297,6 +297,12 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
             rclpy.logging.get_logger('ftc_ros').fatal(f'bad parameters: {exc}')
             return_code = 2
             raise _StartupFailed() from exc
+        except Exception:
+            if rclpy.ok():
+                raise
+            # SIGINT/SIGTERM arrived while the node was being built: a clean exit
+            return_code = 0
+            raise _StartupFailed() from None
         executor.add_node(node)
         while rclpy.ok() and not getattr(node, 'finished', False):
             executor.spin_once(timeout_sec=0.1)

@@ -63,6 +63,9 @@ class FailureInjector(Node):
         self.error = ''
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         self._publish_failure_state()
+        # the first log call costs tens of ms (rosout set-up): pay it now, not at a failure
+        self.get_logger().info(f'{self.scn.name}: {self.N} actuators, {self.layer.n_ev} '
+                               f'scheduled failures, {self.mode}')
         if not self.g['graph.wait_for_start']:
             self.gate.start_now()
 

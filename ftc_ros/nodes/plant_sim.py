@@ -79,6 +79,7 @@ class PlantSim(Node):
         self.pub_wall: Dict[int, float] = {}
         self.latency: List[float] = []
         self.missed = 0
+        self.missed_flags: List[bool] = []
         self.applied_for: Optional[int] = None
         self.watchdog_events: List[dict] = []
         self.bad_inputs = 0
@@ -215,8 +216,9 @@ class PlantSim(Node):
         if self.finished:
             return
         k = self.plant.k
-        if self.applied_for is None or self.applied_for < k:
-            self.missed += 1
+        late = self.applied_for is None or self.applied_for < k
+        self.missed += int(late)
+        self.missed_flags.append(late)
         self.pub_wall.pop(k - 50, None)
         u = self.u
         if self.u_wall is None or wall() - self.u_wall > self.g['watchdog.timeout']:
@@ -232,7 +234,8 @@ class PlantSim(Node):
         path = self.g['graph.timing_file']
         if path and self.mode == 'realtime':
             lat = np.asarray(self.latency)
-            data = {'steps': self.plant.k, 'missed': self.missed, 'latency_s': lat.tolist(),
+            data = {'steps': self.plant.k, 'missed': self.missed_flags,
+                    'missed_count': self.missed, 'latency_s': lat.tolist(),
                     'watchdog': self.watchdog_events, 'bad_inputs': self.bad_inputs}
             with open(path, 'w') as fh:
                 json.dump(data, fh)
