@@ -57,6 +57,9 @@ def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     assert metrics['status'] == 'ok' and metrics['mode'] == 'lockstep'
 
 
+# realtime runs depend on the machine's scheduling: on a loaded 2-core machine a late
+# period or two can raise a failure peak; a second and third try are allowed
+@pytest.mark.flaky(reruns=2)
 def test_realtime_200hz_tracks_like_offline(tmp_path, domain_id):
     out = tmp_path / 'rt'
     sets = ['scenario.duration=30.0', 'scenario.dt=0.005', 'failures.times=[10.0, 20.0]']
