@@ -71,6 +71,10 @@ PROVENANCE_TOPIC = '/ftc/provenance'
 META_SCENARIO = 'ftc_ros.scenario'
 META_PROVENANCE = 'ftc_ros.provenance'
 META_SERIES = 'ftc_ros.series'
+#: How the live recorder recorded (mode, log-time rule, step gaps): JSON, see bag_recorder.
+META_RECORDING = 'ftc_ros.recording'
+#: What ``ftc-ros bag repair`` recovered (JSON).
+META_REPAIR = 'ftc_ros.repair'
 
 #: FailureRecord.mode -> FailureEvent.MODE_* (aliases accepted on writing).
 FAILURE_MODES = {'healthy': 0, 'stuck': 1, 'lock': 2, 'float': 3, 'hardover': 4, 'loe': 5}
@@ -482,8 +486,11 @@ class BagWriter:
 
     def __init__(self, path: os.PathLike | str, *, chunk_size: int = 32768,
                  compression: str | None = None, scenario_text: str | None = None,
-                 provenance: Mapping[str, Any] | None = None):
-        """Create ``path`` (new, or an empty directory) and start the MCAP file."""
+                 provenance: Mapping[str, Any] | None = None, mcap_name: str | None = None):
+        """Create ``path`` (new, or an empty directory) and start the MCAP file.
+
+        ``mcap_name``: the file's name (default ``<directory name>_0.mcap``, as rosbag2).
+        """
         from mcap.data_stream import RecordBuilder
         from mcap.records import Header
 
@@ -505,7 +512,7 @@ class BagWriter:
         self.chunk_size = int(chunk_size)
         self.path.mkdir(parents=True, exist_ok=True)
         name = self.path.resolve().name or 'bag'
-        self.mcap_path = self.path / f'{name}_0.mcap'
+        self.mcap_path = self.path / (Path(mcap_name).name if mcap_name else f'{name}_0.mcap')
         self._file = open(self.mcap_path, 'xb')  # noqa: SIM115 (closed in close())
         self._pos = 0
         self._closed = False
@@ -578,18 +585,24 @@ class BagWriter:
             raise TypeError(f'custom_data values are strings, found {type(value).__name__}')
         self.custom_data[str(key)] = value
 
-    def add_topic(self, name: str, msgtype: str, qos_yaml: str | None = None) -> None:
+    def add_topic(self, name: str, msgtype: str, qos_yaml: str | None = None, *,
+                  schema_text: str | None = None, topic_type_hash: str | None = None) -> None:
         """Add a topic (recorded fully qualified); ``msgtype`` like ``ftc_msgs/msg/PlantState``.
 
         ``qos_yaml``: the publisher's offered QoS profiles as rosbag2 writes them
         (see :func:`qos_yaml`); default reliable, volatile, keep-last 10. Adding
-        a topic again with the same type is a no-op.
+        a topic again with the same type is a no-op. ``schema_text`` and
+        ``topic_type_hash`` (both or neither) record a type ftc_ros need not know
+        (repair copies them from the damaged file).
         """
         from mcap.data_stream import RecordBuilder
         from mcap.records import Channel, Schema
         self._check_open()
         topic = fq(name)
-        msgtype = _require_type(msgtype)
+        if schema_text is not None:
+            msgtype = _msgtype_name(msgtype)
+        else:
+            msgtype = _require_type(msgtype)
         if topic in self._channels:
             if self._channels[topic].msgtype != msgtype:
                 raise BagError(f'topic {topic} already recorded with type '
@@ -598,12 +611,14 @@ class BagWriter:
         qos_text = qos_yaml if qos_yaml is not None else _default_qos_yaml()
         rb = RecordBuilder()
         if msgtype not in self._schemas:
+            text = schema_text if schema_text is not None else msgdef_text(msgtype)
             schema = Schema(id=len(self._schemas) + 1, name=msgtype, encoding='ros2msg',
-                            data=msgdef_text(msgtype).encode('utf-8'))
+                            data=text.encode('utf-8'))
             self._schemas[msgtype] = schema.id
             self._schema_records.append(schema)
             schema.write(rb)
-        ch = _Channel(len(self._channels) + 1, topic, msgtype, qos_text, type_hash(msgtype))
+        thash = topic_type_hash if schema_text is not None else type_hash(msgtype)
+        ch = _Channel(len(self._channels) + 1, topic, msgtype, qos_text, thash or '')
         record = Channel(id=ch.id, topic=topic, message_encoding='cdr',
                          schema_id=self._schemas[msgtype],
                          metadata={'offered_qos_profiles': ch.qos_text,
@@ -1148,7 +1163,17 @@ class _Scan:
     def __init__(self) -> None:
         self.channels: dict[int, tuple[str, str, dict[str, str]]] = {}
         self.spaces: list[np.ndarray] = []
-        self.msgs: dict[int, tuple[list[int], list[int], list[int], list[int]]] = {}
+        #: channel id -> (spaces, offsets, lengths, log times, file-order sequence numbers)
+        self.msgs: dict[int, tuple[list[int], list[int], list[int], list[int], list[int]]] = {}
+        #: schema id -> (name, encoding, data); channel id -> (schema id, message encoding)
+        self.schemas: dict[int, tuple[str, str, bytes]] = {}
+        self.channel_info: dict[int, tuple[int, str]] = {}
+        #: Metadata records outside chunks, in file order: (name, dict)
+        self.metadata: list[tuple[str, dict[str, str]]] = []
+        #: per file: bytes up to the end of the last complete top-level record, total bytes
+        self.valid_bytes: list[int] = []
+        self.file_bytes: list[int] = []
+        self.compressions: set[str] = set()
         self.complete = True
         self.joined = -1
 
@@ -1160,7 +1185,7 @@ class _Scan:
             return None
         space, off, ln, tm = ([], [], [], [])
         for c in cids:
-            a, b, d, e = self.msgs[c]
+            a, b, d, e, _ = self.msgs[c]
             space += a
             off += b
             ln += d
@@ -1174,6 +1199,31 @@ class _Scan:
                             lengths=np.asarray(ln, dtype=np.int64)[order])
         _, msgtype, meta = self.channels[cids[0]]
         return msgtype, meta, raws, times[order]
+
+    def in_file_order(self) -> tuple[np.ndarray, np.ndarray, _RawMessages]:
+        """Every kept message in file order: (channel ids, log times, messages)."""
+        cid, space, off, ln, tm, seq = [], [], [], [], [], []
+        for c, (a, b, d, e, q) in self.msgs.items():
+            cid += [c] * len(a)
+            space += a
+            off += b
+            ln += d
+            tm += e
+            seq += q
+        order = np.argsort(np.asarray(seq, dtype=np.int64), kind='stable')
+        space_a = np.asarray(space, dtype=np.int64)
+        space_a[space_a == -1] = self.joined
+        raws = _RawMessages(spaces=self.spaces, space=space_a[order],
+                            offsets=np.asarray(off, dtype=np.int64)[order],
+                            lengths=np.asarray(ln, dtype=np.int64)[order])
+        return (np.asarray(cid, dtype=np.int64)[order], np.asarray(tm, dtype=np.uint64)[order],
+                raws)
+
+    def publish_time(self, raws: _RawMessages, i: int) -> int:
+        """Publish time of message i of ``raws`` (read from its Message record)."""
+        buf = self.spaces[int(raws.space[i])]
+        off = int(raws.offsets[i])
+        return int(buf[off - 8:off].view('<u8')[0])
 
 
 _REC = struct.Struct('<BQ')
@@ -1206,6 +1256,8 @@ class _Walker:
         self.schemas: dict[int, str] = {}
         self.payloads: list[bytes] = []      # decompressed chunks, joined at the end
         self.payload_base = 0
+        self.seq = 0
+        self.good_end = 0                    # end of the last complete top-level record
 
     def records(self, buf: bytes, start: int, end: int, space: int, base: int,
                 in_chunk: bool, name: Path) -> bool:
@@ -1237,22 +1289,44 @@ class _Walker:
                     entry[1].append(base + body + 22)
                     entry[2].append(length - 22)
                     entry[3].append(log_time)
+                    entry[4].append(self.seq)
+                self.seq += 1
             elif op == 0x03:    # Schema
                 sid, = struct.unpack_from('<H', buf, body)
-                self.schemas[sid], _ = _read_str(buf, body + 2)
+                self.schemas[sid], p2 = _read_str(buf, body + 2)
+                enc, p2 = _read_str(buf, p2)
+                dlen, = struct.unpack_from('<I', buf, p2)
+                self.scan.schemas.setdefault(sid, (self.schemas[sid], enc,
+                                                   bytes(buf[p2 + 4:p2 + 4 + dlen])))
             elif op == 0x04:    # Channel
                 self._channel(buf, body)
             elif op == 0x06 and not in_chunk and not self._chunk(buf, body, pos, name):
                 return False
+            elif op == 0x0C and not in_chunk:     # Metadata
+                self._metadata(buf, body)
             elif op == 0x0F:    # DataEnd: the summary section follows
+                self.good_end = body + length
                 return True
             pos = body + length
+            if not in_chunk:
+                self.good_end = pos
         return in_chunk   # a chunk's records end with it; a file's end with DataEnd
+
+    def _metadata(self, buf: bytes, body: int) -> None:
+        rec_name, p2 = _read_str(buf, body)
+        mlen, = struct.unpack_from('<I', buf, p2)
+        p2 += 4
+        stop = p2 + mlen
+        data: dict[str, str] = {}
+        while p2 < stop:
+            key, p2 = _read_str(buf, p2)
+            data[key], p2 = _read_str(buf, p2)
+        self.scan.metadata.append((rec_name, data))
 
     def _channel(self, buf: bytes, body: int) -> None:
         cid, sid = struct.unpack_from('<HH', buf, body)
         topic, p2 = _read_str(buf, body + 4)
-        _, p2 = _read_str(buf, p2)          # message encoding
+        encoding, p2 = _read_str(buf, p2)
         mlen, = struct.unpack_from('<I', buf, p2)
         p2 += 4
         meta: dict[str, str] = {}
@@ -1262,15 +1336,17 @@ class _Walker:
             meta[key], p2 = _read_str(buf, p2)
         if cid not in self.scan.channels:
             self.scan.channels[cid] = (topic, self.schemas.get(sid, ''), meta)
+            self.scan.channel_info[cid] = (sid, encoding)
             self.keep[cid] = self.want is None or fq(topic) in self.want
             if self.keep[cid]:
-                self.scan.msgs[cid] = ([], [], [], [])
+                self.scan.msgs[cid] = ([], [], [], [], [])
 
     def _chunk(self, buf: bytes, body: int, pos: int, name: Path) -> bool:
         usize, = struct.unpack_from('<Q', buf, body + 16)
         comp, p2 = _read_str(buf, body + 28)
         rlen, = struct.unpack_from('<Q', buf, p2)
         start = p2 + 8
+        self.scan.compressions.add(comp)
         if not comp:    # uncompressed: the messages stay where they are in the file
             return self.records(buf, start, start + rlen, len(self.scan.spaces) - 1, 0, True,
                                 name) or self._bad(name, pos, 'truncated chunk')
@@ -1309,12 +1385,15 @@ def _scan_mcap(files: Sequence[Path], topics: Iterable[str] | None = None, *,
         if data[:8] != _MCAP_MAGIC:
             raise BagError(f'{f}: not an MCAP file (no MCAP magic at the start)')
         scan.spaces.append(np.frombuffer(data, dtype=np.uint8))
+        walker.good_end = 8
         try:
             ok = walker.records(data, 8, len(data), len(scan.spaces) - 1, 0, False, f)
         except (struct.error, UnicodeDecodeError, IndexError) as exc:
             if not tolerant:
                 raise BagError(f'{f}: corrupt MCAP file: {exc}') from None
             ok = False
+        scan.valid_bytes.append(walker.good_end)
+        scan.file_bytes.append(len(data))
         if not ok:
             scan.complete = False
             if not tolerant:
@@ -1864,11 +1943,208 @@ def read_result(path: os.PathLike | str) -> Any:
         extra=extra)
 
 
+# --------------------------------------------------------------------------------------
+# Run information recorded in a bag; repair after a crash
+# --------------------------------------------------------------------------------------
+
+def scenario_text(path: os.PathLike | str, info: Mapping[str, Any] | None = None) -> str | None:
+    """The scenario file text a bag records (custom_data, MCAP metadata or /ftc/scenario)."""
+    info = read_info(path) if info is None else info
+    text = info['custom_data'].get(META_SCENARIO) or info['metadata'].get(
+        META_SCENARIO, {}).get('text')
+    if text:
+        return text
+    for _, _, msg in read_messages(path, [SCENARIO_TOPIC]):
+        return str(msg.data)
+    return None
+
+
+def recording_info(info: Mapping[str, Any]) -> dict[str, Any]:
+    """The live recorder's ``ftc_ros.recording`` record of a bag ({} when there is none)."""
+    text = info['custom_data'].get(META_RECORDING) or info['metadata'].get(
+        META_RECORDING, {}).get('json')
+    if not text:
+        return {}
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError:
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _intact(bag_dir: Path, files: Sequence[Path]) -> bool:
+    """True when metadata.yaml and every MCAP file are finished and their counts agree."""
+    from mcap.reader import make_reader
+    try:
+        _bag_path(bag_dir)
+        meta = yaml.safe_load((bag_dir / 'metadata.yaml').read_text(encoding='utf-8'))
+        want = int(meta['rosbag2_bagfile_information']['message_count'])
+        have = 0
+        for f in files:
+            with open(f, 'rb') as fh:
+                summary = make_reader(fh).get_summary()
+            if summary is None or summary.statistics is None:
+                return False
+            have += summary.statistics.message_count
+    except (BagError, OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+        return False
+    except Exception:  # noqa: BLE001 (any mcap reader failure: not intact)
+        return False
+    return want == have
+
+
+def repair_bag(path: os.PathLike | str) -> dict[str, Any]:
+    """Rebuild a bag whose writer died: a finished MCAP file (index, summary) and metadata.yaml.
+
+    ``path``: the bag directory (or one .mcap file in it). The MCAP file is read
+    record by record up to the first truncated or corrupt record (what a killed
+    writer leaves); every complete chunk's messages are written, in file order
+    with their log and publish times, to a new MCAP file of the same name, with
+    the channels' offered QoS, the metadata records (scenario, provenance) and
+    metadata.yaml (counts, custom_data rebuilt from the metadata records). A
+    schema the file lacks (empty data) is taken from the project's own .msg
+    definitions (ftc_msgs, or the installed ROS 2 types).
+
+    Nothing is deleted: the damaged file is renamed ``<name>.mcap.damaged`` (and
+    an old metadata.yaml ``metadata.yaml.damaged``). Raises :class:`BagError`,
+    changing nothing, for a path that is not an MCAP bag, a channel of an
+    unknown type without a definition, a non-CDR channel, or a backup name that
+    exists already. A bag already intact is left alone (``repaired`` False).
+    Returns a summary: ``recovered_messages``, ``topics`` (topic -> count),
+    ``lost_bytes`` (the unreadable tail), ``own_definitions``, ``backups``...
+    """
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f'{p}: no such bag (neither a directory nor a file)')
+    if p.is_file():
+        if p.suffix != '.mcap':
+            raise BagError(f'{p}: not a bag: expected a rosbag2 directory or an MCAP file')
+        bag_dir, files = p.parent, [p]
+    else:
+        bag_dir = p
+        files = []
+        with contextlib.suppress(OSError, KeyError, TypeError, yaml.YAMLError):
+            meta = yaml.safe_load((p / 'metadata.yaml').read_text(encoding='utf-8'))
+            files = [p / Path(x).name for x in
+                     meta['rosbag2_bagfile_information']['relative_file_paths']]
+            files = [f for f in files if f.is_file()]
+        files = files or sorted(x for x in p.glob('*.mcap') if x.is_file())
+        if not files:
+            raise BagError(f'{p}: not a bag: no .mcap file in it (bag repair rebuilds rosbag2 '
+                           f'bags with the MCAP storage plugin)')
+    for f in files:
+        with open(f, 'rb') as fh:
+            head = fh.read(8)
+        if head != _MCAP_MAGIC:
+            raise BagError(f'{f}: not an MCAP file (no MCAP magic at the start); nothing was '
+                           f'changed')
+    meta_file = bag_dir / 'metadata.yaml'
+    if meta_file.is_file() and _intact(bag_dir, files):
+        info = read_info(bag_dir)
+        return {'bag': str(bag_dir), 'repaired': False, 'files': [f.name for f in files],
+                'recovered_messages': info['message_count'],
+                'topics': {t: c for t, (_, c) in info['topics'].items()},
+                'message': 'the bag is intact (finished MCAP file, metadata.yaml agrees): '
+                           'nothing to repair'}
+    backups = [f.with_name(f.name + '.damaged') for f in files]
+    if meta_file.is_file():
+        backups.append(meta_file.with_name('metadata.yaml.damaged'))
+    tmp = bag_dir / '.repair-tmp'
+    if clash := [str(b) for b in [*backups, tmp] if b.exists()]:
+        raise BagError(f'{bag_dir}: {", ".join(clash)} exists already (an earlier repair?); move '
+                       f'it away first; nothing was changed')
+
+    scan = _scan_mcap(files, None, tolerant=True)
+    topics: list[tuple[int, str, str, str | None, str, str | None]] = []
+    own, problems = [], []
+    for cid, (topic, sname, meta) in sorted(scan.channels.items()):
+        sid, enc = scan.channel_info.get(cid, (0, 'cdr'))
+        if enc != 'cdr':
+            problems.append(f'{topic}: message encoding {enc!r} (only cdr is supported)')
+            continue
+        name, senc, sdata = scan.schemas.get(sid, (sname, '', b''))
+        text = None
+        if senc == 'ros2msg' and sdata.strip():
+            text = sdata.decode('utf-8', errors='replace')
+        elif _known(name):
+            own.append(fq(topic))
+        else:
+            problems.append(f'{topic}: unknown message type {name!r}: the file holds no '
+                            f'definition and ftc_ros does not know it')
+            continue
+        thash = meta.get('topic_type_hash') or (type_hash(name) if _known(name) else None)
+        topics.append((cid, fq(topic), name, meta.get('offered_qos_profiles') or None,
+                       text, thash))
+    if problems:
+        raise BagError(f'{bag_dir}: cannot repair: ' + '; '.join(problems) +
+                       '; nothing was changed')
+
+    custom: dict[str, str] = {}
+    for rec_name, data in scan.metadata:
+        if rec_name == META_SCENARIO and 'text' in data:
+            custom[META_SCENARIO] = data['text']
+        elif rec_name == META_PROVENANCE:
+            custom[META_PROVENANCE] = json.dumps(data, sort_keys=True)
+        elif rec_name in (META_SERIES, META_RECORDING) and 'json' in data:
+            custom[rec_name] = data['json']
+    with contextlib.suppress(OSError, KeyError, TypeError, AttributeError, yaml.YAMLError):
+        old = yaml.safe_load(meta_file.read_text(encoding='utf-8'))
+        custom.update({str(k): str(v) for k, v in
+                       (old['rosbag2_bagfile_information'].get('custom_data') or {}).items()})
+    cids, times, raws = scan.in_file_order()
+    counts: dict[str, int] = {}
+    topic_of = {cid: t for cid, t, *_ in topics}
+    summary = {
+        'bag': str(bag_dir), 'repaired': True, 'files': [f.name for f in files],
+        'recovered_messages': len(raws), 'topics': counts,
+        'file_bytes': sum(scan.file_bytes), 'valid_bytes': sum(scan.valid_bytes),
+        'lost_bytes': sum(scan.file_bytes) - sum(scan.valid_bytes),
+        'complete_before': scan.complete, 'own_definitions': own,
+        'first_ns': int(times.min()) if len(times) else None,
+        'last_ns': int(times.max()) if len(times) else None,
+        'backups': [b.name for b in backups],
+    }
+    comp = 'zstd' if scan.compressions - {''} else None
+    try:
+        writer = BagWriter(tmp, mcap_name=files[0].name, compression=comp)
+        with writer:
+            for _, topic, name, qos_text, text, thash in topics:
+                writer.add_topic(topic, name, qos_text, schema_text=text, topic_type_hash=thash)
+                counts[topic] = 0
+            for rec_name, data in scan.metadata:
+                if rec_name != 'rosbag2':
+                    writer.add_metadata(rec_name, data)
+            for i in range(len(raws)):
+                topic = topic_of[int(cids[i])]
+                writer.write_raw(topic, int(times[i]), raws.get(i), scan.publish_time(raws, i))
+                counts[topic] += 1
+            for key, value in custom.items():
+                writer.set_custom_data(key, value)
+            writer.set_custom_data(META_REPAIR, json.dumps(
+                {k: v for k, v in summary.items() if k != 'topics'}, sort_keys=True))
+    except BaseException:
+        with contextlib.suppress(OSError):
+            for x in tmp.iterdir():
+                x.unlink()
+            tmp.rmdir()
+        raise
+    for f, b in zip(files, backups, strict=False):
+        f.rename(b)
+    if meta_file.is_file():
+        meta_file.rename(backups[-1])
+    (tmp / files[0].name).rename(bag_dir / files[0].name)
+    (tmp / 'metadata.yaml').rename(meta_file)
+    tmp.rmdir()
+    return summary
+
+
 __all__ = [
     'CONTRACT_TOPICS',
     'FAILURE_MODES',
     'FAILURE_SOURCES',
     'META_PROVENANCE',
+    'META_RECORDING',
+    'META_REPAIR',
     'META_SCENARIO',
     'META_SERIES',
     'PROVENANCE_TOPIC',
@@ -1886,6 +2162,9 @@ __all__ = [
     'read_info',
     'read_messages',
     'read_result',
+    'recording_info',
+    'repair_bag',
+    'scenario_text',
     'stamp',
     'type_hash',
     'typestore',

@@ -8,8 +8,11 @@
     ftc-ros clear [--actuator NAME]
     ftc-ros actuators
     ftc-ros replay BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
-    ftc-ros report BAG [--out DIR] [--csv]
+                       [--wait-for-subscribers N]
+    ftc-ros report BAG [--out DIR] [--csv] [--scenario FILE]
     ftc-ros bag repair BAG
+    ftc-ros bag check-controller BAG [--set KEY=VALUE ...] [--scenario FILE] [--controller KIND]
+                                     [--atol A] [--rtol R] [--json FILE]
     ftc-ros demo [--out DIR]        the README's main job
 
 ROS arguments (``--ros-args ...``) are removed before parsing.
@@ -17,6 +20,7 @@ ROS arguments (``--ros-args ...``) are removed before parsing.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -106,15 +110,21 @@ def cmd_run(args) -> int:
 
 
 def cmd_report(args) -> int:
-    """Figures and metrics from any bag ftc_ros wrote."""
-    from .bag import read_result
-    from .report import summary_text, write_csv, write_report
-    res = read_result(args.bag)
-    out = Path(args.out) if args.out else Path(args.bag).parent / 'report'
-    metrics = write_report(res, out)
-    if args.csv:
-        write_csv(res, out / 'series.csv')
+    """Figures and metrics from any bag ftc_ros wrote (offline, lockstep, realtime, replayed)."""
+    from .bag import BagError
+    from .bag_tools import write_bag_report
+    from .report import summary_text
+    try:
+        metrics, out = write_bag_report(args.bag, args.out, csv=args.csv,
+                                        scenario=getattr(args, 'scenario', None))
+    except BagError as exc:
+        print(f'ftc-ros report: {exc}', file=sys.stderr)
+        return EXIT_USAGE
     print(summary_text(metrics))
+    rec = metrics.get('recording') or {}
+    if rec.get('finalized'):
+        print(f"  recording: {sum((rec.get('messages') or {}).values())} messages, "
+              f"{rec.get('missing_steps', 0)} steps missing in the step counters")
     print(f'report: {out}')
     return EXIT_OK
 
@@ -220,13 +230,18 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument('--loop', action='store_true')
     rp.add_argument('--topics', nargs='+')
     rp.add_argument('--start-offset', type=float, default=0.0)
-    rp.add_argument('--clock', action='store_true')
+    rp.add_argument('--clock', action='store_true', help='publish /clock from the bag time')
+    rp.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
+                    help='start once every played contract topic has N subscribers (at most '
+                         '30 s)')
     rp.set_defaults(func=_bag_cmd('replay'))
 
     rep = sub.add_parser('report', help='figures and metrics from a bag')
     rep.add_argument('bag')
-    rep.add_argument('--out')
-    rep.add_argument('--csv', action='store_true')
+    rep.add_argument('--out', help='report directory (new or empty; default report/ beside '
+                                   'the bag)')
+    rep.add_argument('--csv', action='store_true', help='also write series.csv')
+    rep.add_argument('--scenario', help='scenario file, for a bag that records none')
     rep.set_defaults(func=cmd_report)
 
     b = sub.add_parser('bag', help='bag tools')
@@ -234,6 +249,25 @@ def build_parser() -> argparse.ArgumentParser:
     br = bsub.add_parser('repair', help='rebuild metadata.yaml and the index after a crash')
     br.add_argument('bag')
     br.set_defaults(func=_bag_cmd('repair'))
+    bc = bsub.add_parser(
+        'check-controller', help='controller in the loop: run a (changed) controller on the '
+        "bag's recorded states and compare its commands with the recorded ones",
+        description="Feed the bag's recorded plant/state and reference/state, step by step, "
+        'into the controller of the scenario the bag records (with --set applied, or the '
+        '--scenario file) and compare each command with the recorded actuators/command. '
+        'Prints the first step where they differ and the largest difference; exit 0 when '
+        'all agree (bit for bit unless --atol/--rtol), 1 when they differ. The regression '
+        'check after editing a controller.')
+    bc.add_argument('bag')
+    bc.add_argument('--set', action='append', metavar='KEY=VALUE', default=[],
+                    help='change a scenario parameter (e.g. controller.gamma=[100.0, 20.0])')
+    bc.add_argument('--scenario', help='use this scenario file instead of the recorded one')
+    bc.add_argument('--controller', help="controller kind instead of the scenario's "
+                                         '(adaptive, frozen, fixed, ...)')
+    bc.add_argument('--atol', type=float, default=0.0, help='absolute tolerance')
+    bc.add_argument('--rtol', type=float, default=0.0, help='relative tolerance')
+    bc.add_argument('--json', metavar='FILE', help='also write the result as JSON')
+    bc.set_defaults(func=_bag_cmd('check_controller'))
 
     d = sub.add_parser('demo', help="the README's main job")
     d.add_argument('--out')
@@ -247,6 +281,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     from .params import ParamsError
     from .scenario import ScenarioError
+
+    def _term(signum, frame):  # noqa: ARG001 - signal handler signature
+        raise KeyboardInterrupt
+
+    # SIGTERM ends a run like Ctrl-C: the graph is stopped and the bag finalized
+    signal.signal(signal.SIGTERM, _term)
     try:
         return int(args.func(args) or 0)
     except (ParamsError, ScenarioError, FileNotFoundError, FileExistsError) as exc:

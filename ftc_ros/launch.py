@@ -10,6 +10,12 @@ process with SIGINT, and writes the report from the bag.
 
 Each run uses its own ROS_DOMAIN_ID (unless told one) and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets it.
+
+The launcher itself watches the run by polling (every POLL_S) a depth-1
+subscription to plant/state and controller/status, not per message. With
+``priority`` (or FTC_ROS_PRIORITY) ``nice`` or ``fifo`` the control chain's
+processes get a higher scheduling priority once every node is ready (off by
+default; see PRIORITIES).
 """
 from __future__ import annotations
 
@@ -26,6 +32,19 @@ import numpy as np
 
 from .core.actuators import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
+
+#: the run loop's polling period (s): end of run and controller errors are seen this late
+POLL_S = 0.05
+
+#: the nodes every step waits for in turn (plant/state -> command -> applied -> plant)
+CHAIN = ('plant_sim', 'adaptive_controller', 'failure_injector')
+#: ``priority`` of run_graph (or env FTC_ROS_PRIORITY): raise the chain's scheduling priority
+#: once every node is ready: 'nice' (nice NICE) or 'fifo' (SCHED_FIFO at FIFO_PRIORITY, all
+#: threads). Off by default: it needs CAP_SYS_NICE, and on a shared machine it takes CPU from
+#: everything else (bench/bench_graph.py --priority measures it).
+PRIORITIES = ('nice', 'fifo')
+NICE = -5
+FIFO_PRIORITY = 10
 
 NODES = ['bag_recorder', 'plant_sim', 'failure_injector', 'adaptive_controller',
          'reference_model']
@@ -84,6 +103,35 @@ class Graph:
                                                 start_new_session=True)
         (out / 'pids.json').write_text(json.dumps({n: p.pid for n, p in self.procs.items()}))
 
+    def raise_priority(self, how: str) -> Dict[str, str]:
+        """Put the control chain (CHAIN) above other processes (see PRIORITIES).
+
+        Returns, per node, what was done or why not (raising a priority needs
+        CAP_SYS_NICE; without it nothing changes).
+        """
+        done = {}
+        for name in CHAIN:
+            pid = self.procs[name].pid
+            try:
+                tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
+                for tid in tids:          # policy and nice are per thread on Linux
+                    try:
+                        if how == 'fifo':
+                            os.sched_setscheduler(tid, os.SCHED_FIFO,
+                                                  os.sched_param(FIFO_PRIORITY))
+                        else:
+                            os.setpriority(os.PRIO_PROCESS, tid, NICE)
+                    except ProcessLookupError:
+                        pass            # a thread that has just ended
+                if how == 'nice' and os.path.exists(f'/proc/{pid}/autogroup'):
+                    # with autogroups (one per session: each node has its own) the group's
+                    # nice is what weighs against other sessions
+                    Path(f'/proc/{pid}/autogroup').write_text(str(NICE))
+                done[name] = f'{how} ({len(tids)} threads)'
+            except OSError as exc:
+                done[name] = f'not raised: {exc.strerror}'
+        return done
+
     def dead(self) -> List[str]:
         """Names of node processes that have exited."""
         return [n for n, p in self.procs.items() if p.poll() is not None]
@@ -107,8 +155,10 @@ class Graph:
         codes = {}
         for name in order:
             p = self.procs[name]
+            # the recorder may still be draining and closing the bag: give it longer
+            extra = 30.0 if name == 'bag_recorder' else 0.0
             try:
-                codes[name] = p.wait(max(0.1, deadline - time.monotonic()))
+                codes[name] = p.wait(max(0.1, deadline + extra - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 codes[name] = p.wait()
@@ -148,7 +198,7 @@ def _schedule_params(scn, keep) -> Dict[str, object]:
 
 def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] = None,
               inject: Optional[Sequence[float]] = None, baselines: bool = True,
-              wall_limit: Optional[float] = None) -> dict:
+              wall_limit: Optional[float] = None, priority: Optional[str] = None) -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report."""
     import rclpy
     from ftc_msgs.msg import ControllerStatus, PlantState
@@ -160,6 +210,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     from .params import to_params_yaml
 
     out = Path(out)
+    priority = priority if priority is not None else os.environ.get('FTC_ROS_PRIORITY', '')
+    if priority and priority not in PRIORITIES:
+        raise GraphError(f'priority: expected one of {", ".join(PRIORITIES)} or empty, '
+                         f'found {priority!r}')
+    prio_done: Dict[str, str] = {}
     inject = list(inject or [])
     keep, moved = _moved_failures(scn, inject)
     params = _schedule_params(scn, keep)
@@ -191,10 +246,18 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         if msg.status != ControllerStatus.STATUS_OK:
             state['ctrl_error'] = msg.message
 
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+    # depth 1: the run loop polls (POLL_S) and needs only the newest state and status (the
+    # plant's final state and a controller's error status are the last on their topics);
+    # waking for every message cost this process ~40 % of a core at 500 steps/s
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                      reliability=ReliabilityPolicy.BEST_EFFORT)
     node.create_subscription(PlantState, '/plant/state', on_state, qos)
     node.create_subscription(ControllerStatus, '/controller/status', on_status, qos)
+
+    def poll(timeout: float = 0.0) -> None:
+        for _ in range(2):      # one callback per spin_once; two subscriptions
+            ex.spin_once(timeout_sec=timeout)
+            timeout = 0.0
     status, message = STATUS_OK, ''
     injected = []
     try:
@@ -206,6 +269,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 raise GraphError(f'{dead[0]} exited during start-up:\n{graph.log_tail(dead[0])}')
             if time.monotonic() > deadline:
                 raise GraphError(f'nodes not matched after 60 s; ready: {sorted(state["ready"])}')
+        if priority:
+            prio_done = graph.raise_priority(priority)
         t_matched = time.monotonic()
         start_pub.publish(String(data='start'))
         client = node.create_client(InjectFailure, '/failure_injector/inject')
@@ -226,7 +291,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         limit = wall_limit or max(120.0, 20.0 * scn.duration)
         tolerated = set()
         while state['end'] is None and not state['ctrl_error']:
-            ex.spin_once(timeout_sec=0.05)
+            time.sleep(POLL_S)
+            poll()
             dead = [d for d in graph.dead() if d not in tolerated]
             if mode == 'realtime':
                 # realtime: the plant and the injector run on (watchdogs) when another dies
@@ -237,7 +303,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                                              f'{graph.procs[d].returncode}); watchdogs engaged'
                 dead = [d for d in dead if d not in tolerated]
             if dead and state['end'] is None:
-                ex.spin_once(timeout_sec=0.5)
+                poll(0.5)
                 if state['end'] is None:
                     status, message = STATUS_ERROR, (f'{dead[0]} exited during the run:\n'
                                                      f'{graph.log_tail(dead[0])}')
@@ -282,6 +348,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 'wall_s_total': wall_total, 'wall_s_run': t_run,
                 'steps': int(res.steps), 'steps_per_s': res.steps / max(t_run, 1e-9),
                 'injected_by_service': injected}
+    if priority:
+        run_info['priority'] = {'how': priority, 'nodes': prio_done}
     (out / 'run.json').write_text(json.dumps(run_info, indent=2))
     metrics['run'] = run_info
     return metrics

@@ -33,7 +33,11 @@ def write_run(result: RunResult, scn, out: Path, baselines=None) -> dict:
     from .bag import provenance_info, write_result
     from .report import write_report
     out = Path(out)
-    write_result(result, out / 'bag', scenario_text=scn.text, provenance=provenance_info(),
+    from .params import to_params_yaml
+    # the bag records the parameters the run used (file plus --set), as a params file
+    text = f'# {scn.file} as run\n' + to_params_yaml({k: v for k, v in scn.params.items()
+                                                      if v is not None})
+    write_result(result, out / 'bag', scenario_text=text, provenance=provenance_info(),
                  compression='zstd')
     return write_report(result, out / 'report', baselines=baselines or None,
                         thresholds={'recovery': scn.recovery_threshold})

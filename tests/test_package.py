@@ -130,11 +130,11 @@ def test_offline_run_writes_bag_and_report_and_refuses_to_overwrite(tmp_path):
     assert again.returncode == 2 and 'already holds' in again.stderr
 
 
-def test_ros_arguments_are_stripped_and_unbuilt_commands_say_so(tmp_path):
+def test_ros_arguments_are_stripped_and_a_bad_bag_path_is_refused(tmp_path):
     proc = cli('check', KAMALI, '--ros-args', '-p', 'x:=1', '--')
     assert proc.returncode == 0, proc.stderr
     proc = cli('replay', tmp_path)
-    assert proc.returncode != 0 and 'not built yet' in proc.stderr
+    assert proc.returncode == 2 and 'not a rosbag2 bag directory' in proc.stderr
 
 
 @pytest.mark.parametrize('cfg', sorted(CONFIG.glob('*.yaml')), ids=lambda p: p.name)

@@ -1,33 +1,63 @@
 """bag_recorder: records the run's topics to a rosbag2 bag with the MCAP storage plugin.
 
-Subscribes to the contract topics (design.md) plus any named in
-``bag.topics``, with raw (serialized) callbacks: the bytes go to the MCAP
-file as they arrive, no decode and re-encode. In lockstep the log time of a
-message is its header stamp (read from the CDR bytes); in realtime the
-receive time. SIGINT/SIGTERM finalize the bag (index and metadata.yaml).
+Records the contract topics (design.md), ``failures/state``, ``/diagnostics``
+and any named in ``bag.topics``. A topic is subscribed once discovery shows a
+publisher, with a QoS that matches every offered profile (reliable KEEP_ALL
+when all publishers are reliable, else best effort with a queue of 1000;
+transient local when all are), and the offered profiles are what the bag
+records (``offered_qos_profiles``, as rosbag2 does). Callbacks are raw: the
+serialized bytes go to the MCAP file as they arrive, no decode and re-encode.
+
+Log time: with ``bag.stamp_time`` (lockstep) the header stamp, read from the
+CDR bytes, for messages stamped with simulated time, and the newest such stamp
+for the rest (``/diagnostics`` carries wall-clock stamps, a String none);
+otherwise (realtime) the receive time. Gaps in the ``step`` counters of the
+control topics are counted per topic: logged at the end, on ``/diagnostics``,
+and in the bag's ``ftc_ros.recording`` record (MCAP metadata and
+metadata.yaml custom_data), which also holds the mode and message counts.
+
+Crash safety: chunks go to disk when full and at least every
+``bag.flush_period`` s, so a SIGKILL loses at most the chunk in progress
+(``ftc-ros bag repair`` rebuilds the index and metadata.yaml from the rest).
+SIGINT/SIGTERM: take what is queued (until the topics are quiet for 0.3 s,
+or, while a run goes on, until nothing is queued; at most
+``bag.drain_timeout`` s; a second signal skips this), then finalize the bag.
+Without ``bag.scenario_file`` the scenario is recorded from ``/ftc/scenario``
+(a replay publishes it).
 """
 from __future__ import annotations
 
+import json
+import signal
 import struct
 import time
 from typing import Dict, List
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..bag import CONTRACT_TOPICS, BagWriter, provenance_info, qos_yaml
-from ..params import Field, validate
-from .common import ReadyReporter, declare_schema, run_node
+from ..bag import (CONTRACT_TOPICS, META_RECORDING, META_SCENARIO, SCENARIO_TOPIC, BagError,
+                   BagWriter, provenance_info, qos_yaml, typestore)
+from ..bag_tools import (STEP_TYPES, StepGaps, msg_class, offered_qos_yaml, qos_dict,
+                         recording_qos, step_of)
+from ..params import Field, ParamsError, validate
+from .common import Diagnostics, ReadyReporter, declare_schema, run_node
 
 RECORDER_SCHEMA = {
     'bag.path': Field('str', doc='output bag directory (must not exist or be empty)'),
     'bag.topics': Field('str[]', required=False, default=None,
                         doc='extra topics to record (name:type, e.g. /joint_states:'
-                            'sensor_msgs/msg/JointState)'),
+                            'sensor_msgs/msg/JointState; the type may be left out)'),
     'bag.stamp_time': Field('bool', required=False, default=True,
                             doc='log time = header stamp (lockstep); false: receive time'),
     'bag.scenario_file': Field('str', required=False, default='',
                                doc='scenario file recorded into the bag'),
+    'bag.flush_period': Field('float', required=False, default=0.5, min=0.0,
+                              min_exclusive=True,
+                              doc='write the chunk in progress to disk at least this often (s)'),
+    'bag.drain_timeout': Field('float', required=False, default=10.0, min=0.0,
+                               doc='on SIGINT/SIGTERM: take queued messages for at most this '
+                                   'long (s) before closing'),
     'graph.mode': Field('str', required=False, default='lockstep',
                         choices=['lockstep', 'realtime']),
 }
@@ -35,40 +65,48 @@ RECORDER_SCHEMA = {
 EXTRA_TOPICS = {'failures/state': 'ftc_msgs/msg/FailureState',
                 '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
 
-_TYPES_PY = {
-    'ftc_msgs/msg/PlantState': ('ftc_msgs.msg', 'PlantState'),
-    'ftc_msgs/msg/ReferenceState': ('ftc_msgs.msg', 'ReferenceState'),
-    'ftc_msgs/msg/ActuatorCommand': ('ftc_msgs.msg', 'ActuatorCommand'),
-    'ftc_msgs/msg/FailureEvent': ('ftc_msgs.msg', 'FailureEvent'),
-    'ftc_msgs/msg/FailureState': ('ftc_msgs.msg', 'FailureState'),
-    'ftc_msgs/msg/ControllerStatus': ('ftc_msgs.msg', 'ControllerStatus'),
-    'diagnostic_msgs/msg/DiagnosticArray': ('diagnostic_msgs.msg', 'DiagnosticArray'),
-    'sensor_msgs/msg/JointState': ('sensor_msgs.msg', 'JointState'),
-    'rosgraph_msgs/msg/Clock': ('rosgraph_msgs.msg', 'Clock'),
-}
+#: stamped with the wall clock even in lockstep (log time: the newest simulated stamp)
+_WALL_STAMPED = {'diagnostic_msgs/msg/DiagnosticArray'}
 
 
 def header_stamp_ns(data: bytes) -> int:
     """header.stamp (first field) of a CDR message in integer ns."""
-    sec, nsec = struct.unpack_from('<iI' if data[1] in (1, 3) else '>iI', data, 4)
+    sec, nsec = struct.unpack_from('<iI' if data[1] & 1 else '>iI', data, 4)
     return sec * 1_000_000_000 + nsec
 
 
-def _py_type(msgtype: str):
-    import importlib
-    mod, name = _TYPES_PY.get(msgtype) or (msgtype.rsplit('/', 2)[0].replace('/', '.') + '.msg',
-                                           msgtype.rsplit('/', 1)[1])
-    return getattr(importlib.import_module(mod), name)
+def _sim_stamped(msgtype: str) -> bool:
+    """True when the type's first field is a Header or a Time (and not wall-stamped)."""
+    if msgtype in _WALL_STAMPED:
+        return False
+    try:
+        fields = typestore().fielddefs[msgtype][1]
+    except KeyError:
+        return False
+    if not fields:
+        return False
+    _, (_, detail) = fields[0]
+    return detail in ('std_msgs/msg/Header', 'builtin_interfaces/msg/Time')
+
+
+def _cdr_string(data: bytes) -> str:
+    """The text of a serialized std_msgs/String."""
+    n, = struct.unpack_from('<I' if data[1] & 1 else '>I', data, 4)
+    return bytes(data[8:8 + max(0, n - 1)]).decode('utf-8', errors='replace')
 
 
 class BagRecorder(Node):
-    """Recorder node: contract topics -> rosbag2/MCAP."""
+    """Recorder node: the run's topics -> rosbag2/MCAP (see the module docstring)."""
 
     def __init__(self):
         super().__init__('bag_recorder')
         p = validate(declare_schema(self, RECORDER_SCHEMA), RECORDER_SCHEMA,
                      '<parameters of bag_recorder>')
         self.stamp_time = p['bag.stamp_time']
+        self.mode = p['graph.mode']
+        self.flush_period = p['bag.flush_period']
+        self.drain_timeout = p['bag.drain_timeout']
+        self.drained = None
         scenario_text = None
         if p['bag.scenario_file']:
             with open(p['bag.scenario_file']) as fh:
@@ -78,58 +116,191 @@ class BagRecorder(Node):
         for spec in p['bag.topics'] or []:
             name, _, ty = spec.partition(':')
             topics[name if name.startswith('/') else '/' + name] = ty
-        self.writer = BagWriter(p['bag.path'], scenario_text=scenario_text,
-                                provenance=provenance_info())
-        lockstep = p['graph.mode'] == 'lockstep'
+        if scenario_text is None:
+            topics[SCENARIO_TOPIC] = 'std_msgs/msg/String'
+        try:
+            self.writer = BagWriter(p['bag.path'], scenario_text=scenario_text,
+                                    provenance=provenance_info())
+        except BagError as exc:
+            raise ParamsError('<parameters of bag_recorder>', 'bag.path',
+                              'a new or empty directory', str(exc)) from None
+        self.writer.add_metadata(META_RECORDING, {'json': json.dumps(self._recording(False))})
+        self.topics = topics
+        self.pending: Dict[str, str] = dict(topics)
         self.subs: List = []
-        self.counts: Dict[str, int] = {}
-        self.last_step: Dict[str, int] = {}
-        self.gaps: Dict[str, int] = {}
-        for topic, ty in topics.items():
-            latched = topic in ('/failures/state', '/failures/events')
-            if latched:
-                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                                 reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
-                qtext = qos_yaml(durability='transient_local', depth=1000)
-            elif lockstep and topic != '/diagnostics':
-                qos = QoSProfile(history=HistoryPolicy.KEEP_ALL,
-                                 reliability=ReliabilityPolicy.RELIABLE)
-                qtext = qos_yaml(history='keep_all')
-            else:
-                qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200,
-                                 reliability=ReliabilityPolicy.BEST_EFFORT)
-                qtext = qos_yaml(reliability='best_effort', depth=1)
-            self.writer.add_topic(topic, ty, qtext)
-            self.counts[topic] = 0
-            self.subs.append(self.create_subscription(
-                _py_type(ty), topic, lambda data, t=topic, ty=ty: self._msg(t, ty, data), qos,
-                raw=True))
+        self.counts: Dict[str, int] = {t: 0 for t in topics}
+        self.steps: Dict[str, StepGaps] = {}
+        self.sim_now = 0
+        self._signals = 0
+        self.finished = False
+        self.discovery_timer = self.create_timer(0.1, self._discover)
+        self._discover()
+        self.flush_timer = self.create_timer(self.flush_period, self._flush)
+        self.diag = Diagnostics(self)
+        self.diag_timer = self.create_timer(1.0, self._diagnostics)
         self.ready = ReadyReporter(self, 'bag_recorder')
-        self.get_logger().info(f'recording {len(topics)} topics to {p["bag.path"]}')
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        self.get_logger().info(f'recording {len(topics)} topics to {p["bag.path"]} '
+                               f'({self.mode}, log time = '
+                               f'{"header stamp" if self.stamp_time else "receive time"})')
 
-    def _msg(self, topic: str, msgtype: str, data: bytes) -> None:
-        has_stamp = msgtype != 'rosgraph_msgs/msg/Clock'
-        t = header_stamp_ns(data) if (self.stamp_time and has_stamp) else time.time_ns()
-        self.writer.write_raw(topic, t, data)
-        self.counts[topic] += 1
+    # -- subscriptions ---------------------------------------------------------------------
+    def _discover(self) -> None:
+        """Subscribe to every topic whose publishers discovery shows, with their offered QoS."""
+        for topic, ty in list(self.pending.items()):
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            ty = ty or infos[0].topic_type
+            del self.pending[topic]
+            try:
+                cls = msg_class(ty)
+                self.writer.add_topic(topic, ty, offered_qos_yaml(infos))
+            except BagError as exc:
+                self.get_logger().error(f'not recording {topic}: {exc}')
+                continue
+            qos = recording_qos([qos_dict(i.qos_profile) for i in infos])
+            self.topics[topic] = ty
+            if ty in STEP_TYPES:
+                self.steps[topic] = StepGaps()
+            self.subs.append(self.create_subscription(cls, topic, self._callback(topic, ty), qos,
+                                                      raw=True))
+        if not self.pending:
+            self.discovery_timer.cancel()
+
+    def _callback(self, topic: str, msgtype: str):
+        write = self.writer.write_raw
+        counts = self.counts
+        gaps = self.steps.get(topic)
+        if topic == SCENARIO_TOPIC:
+            def on_scenario(data: bytes) -> None:
+                text = _cdr_string(data)
+                if META_SCENARIO not in self.writer.custom_data:
+                    self.writer.add_metadata(META_SCENARIO, {'text': text})
+                    self.writer.set_custom_data(META_SCENARIO, text)
+                write(topic, self.sim_now if self.stamp_time else time.time_ns(), data)
+                counts[topic] += 1
+            return on_scenario
+        if not self.stamp_time:
+            def on_receive(data: bytes) -> None:
+                write(topic, time.time_ns(), data)
+                counts[topic] += 1
+                if gaps is not None:
+                    gaps.add(step_of(data))
+            return on_receive
+        if not _sim_stamped(msgtype):
+            def on_unstamped(data: bytes) -> None:
+                write(topic, self.sim_now, data)
+                counts[topic] += 1
+            return on_unstamped
+
+        def on_stamped(data: bytes) -> None:
+            t = header_stamp_ns(data)
+            if t < 0:
+                t = self.sim_now
+            elif t > self.sim_now:
+                self.sim_now = t
+            write(topic, t, data)
+            counts[topic] += 1
+            if gaps is not None:
+                gaps.add(step_of(data))
+        return on_stamped
+
+    # -- housekeeping ----------------------------------------------------------------------
+    def _flush(self) -> None:
+        if self.writer.buffered_messages:
+            self.writer.flush()
+
+    def _missing(self) -> int:
+        return sum(g.missing for g in self.steps.values())
+
+    def _recording(self, final: bool) -> dict:
+        info = {'mode': self.mode, 'stamp_time': self.stamp_time,
+                'log_time': 'header stamp (simulated time)' if self.stamp_time else
+                'receive time (wall clock)', 'flush_period_s': self.flush_period,
+                'finalized': final}
+        if final:
+            info['messages'] = dict(self.counts)
+            info['steps'] = {t: g.as_dict() for t, g in self.steps.items()}
+            info['missing_steps'] = self._missing()
+            info['not_published'] = sorted(self.pending)
+            info['drain'] = self.drained
+        return info
+
+    def _diagnostics(self) -> None:
+        missing = self._missing()
+        level = DiagnosticStatus.WARN if missing else DiagnosticStatus.OK
+        vals = {'messages': sum(self.counts.values()), 'missing_steps': missing,
+                'buffered': self.writer.buffered_messages}
+        vals.update({f'missing {t}': g.missing for t, g in self.steps.items()})
+        self.diag.publish(level, f'{missing} steps missing' if missing else 'recording', vals)
+
+    def _on_signal(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
+        """First SIGINT/SIGTERM: end the spin loop (drain, finalize); a second: hurry."""
+        self._signals += 1
+        self.finished = True
+        if self._signals > 1:
+            raise KeyboardInterrupt
 
     def drain(self, executor) -> None:
-        """On SIGTERM: take what is still in flight until the topics are quiet for 0.3 s."""
-        quiet_since = time.monotonic()
-        last = sum(self.counts.values())
-        t_end = quiet_since + 5.0
-        while time.monotonic() < t_end and time.monotonic() - quiet_since < 0.3:
-            executor.spin_once(timeout_sec=0.05)
-            now = sum(self.counts.values())
-            if now != last:
-                last = now
+        """Take what is queued at the signal, then close.
+
+        Ends when the topics are quiet for 0.3 s (the run is over), or, after
+        0.5 s, at the first moment nothing is queued (a live run goes on: what
+        arrives later was sent after the signal), or after ``bag.drain_timeout``
+        s, or at a second signal. Noted in the recording record (``drain``).
+        """
+        t0 = quiet_since = time.monotonic()
+        first = last = sum(self.counts.values())
+        empty = 0
+        why = 'quiet'
+        while True:
+            now = time.monotonic()
+            if self._signals >= 2:
+                why = 'second signal'
+                break
+            if now - quiet_since >= 0.3:
+                break
+            if now - t0 >= self.drain_timeout:
+                why = 'timeout'
+                break
+            executor.spin_once(timeout_sec=0.002)
+            n = sum(self.counts.values())
+            if n != last:
+                last = n
                 quiet_since = time.monotonic()
+                empty = 0
+            else:
+                empty += 1
+                if empty >= 2 and time.monotonic() - t0 >= 0.5:
+                    why = 'caught up'
+                    break
+        cut = why in ('second signal', 'timeout')
+        self.drained = {'messages': last - first, 'seconds': round(time.monotonic() - t0, 3),
+                        'ended': why, 'cut': cut}
+        if cut:
+            self.get_logger().warning(f'stopped draining ({why}) after '
+                                      f'{self.drained["seconds"]} s, messages still queued')
+
+    def linger(self, executor) -> None:
+        """After a signal ended the spin loop: drain (run_node calls this)."""
+        self.drain(executor)
 
     def on_shutdown(self) -> None:
-        """Finalize the bag (index, metadata.yaml)."""
+        """Finalize the bag (index, metadata.yaml, the recording record)."""
+        fallback = qos_yaml(history='keep_all') if self.mode == 'lockstep' else \
+            qos_yaml(reliability='best_effort', depth=1)
+        for topic, ty in self.pending.items():
+            if topic.lstrip('/') in CONTRACT_TOPICS:   # every bag holds the contract topics
+                self.writer.add_topic(topic, ty, fallback)
+        rec = json.dumps(self._recording(True), sort_keys=True)
+        self.writer.add_metadata(META_RECORDING, {'json': rec})
+        self.writer.set_custom_data(META_RECORDING, rec)
         self.writer.close()
-        self.get_logger().info(f'bag closed: {sum(self.counts.values())} messages')
+        gaps = ', '.join(f'{t} {g.missing}' for t, g in self.steps.items()) or 'none counted'
+        self.get_logger().info(f'bag closed: {sum(self.counts.values())} messages; missing '
+                               f'steps: {gaps}')
 
 
 def main(argv=None) -> int:

@@ -15,6 +15,7 @@ from typing import Callable, Dict, Optional
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
@@ -139,7 +140,7 @@ def graph_parameters(node: Node) -> Dict[str, object]:
 def finite_vector(values, size: int) -> Optional[np.ndarray]:
     """The message field as a float array, or None if its length or a value is wrong."""
     a = np.asarray(values, dtype=float)
-    if a.shape != (size,) or not np.all(np.isfinite(a)):
+    if a.shape != (size,) or not np.isfinite(a).all():      # the method: half the cost
         return None
     return a
 
@@ -151,10 +152,10 @@ def float_array(values) -> 'array.array':
     return a
 
 
-def stamp_from_ns(t_ns: int):
+def stamp_from_ns(t_ns: int) -> Time:
     """builtin_interfaces/Time from integer nanoseconds."""
-    from builtin_interfaces.msg import Time
-    return Time(sec=int(t_ns // 1_000_000_000), nanosec=int(t_ns % 1_000_000_000))
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
 
 
 class Diagnostics:

@@ -1,0 +1,306 @@
+"""Benchmark of the node graph on the Kamali scenario (prints figures; asserts nothing).
+
+    python bench/bench_graph.py [--lockstep-steps N] [--lockstep-dt S] [--rates HZ,...]
+                                [--rt-seconds S] [--repeat N] [--executor events|single]
+                                [--no-lockstep] [--no-realtime] [--keep DIR]
+
+Runs ``config/kamali2017.yaml`` through the five node processes with
+:func:`ftc_ros.launch.run_graph` (no baselines), each run in its own temporary
+directory and ROS domain, and prints:
+
+* lockstep: steps per second over the run (``run.json``: steps / wall time
+  from the start signal to the plant's last state);
+* realtime at each rate: missed-period fraction (``timing.json``: missed /
+  steps), loop latency (plant state k published -> applied input k back at
+  the plant) median / p99 / max, and the period of plant/state as the
+  recorder received it (median, p99, max, share of intervals > 1.5 dt);
+* for every run: CPU seconds of each node process (``/proc/PID/stat``,
+  sampled every 0.1 s while it lives; the last sample is taken as its total)
+  split into start-up (up to the plant's ``start`` log line) and run, plus
+  the launcher process (this one) over the run;
+* the load average (``/proc/loadavg``) before and after each run: the
+  figures depend on what else the machine runs.
+
+The project's floors (a benchmark, not a test): lockstep >= 500 steps/s,
+realtime at 200 Hz with <= 1 % missed periods; the last lines say which hold.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:          # run from a checkout
+    sys.path.insert(0, str(ROOT))
+
+from ftc_ros.launch import NODES, run_graph  # noqa: E402
+from ftc_ros.scenario import load_scenario  # noqa: E402
+
+KAMALI = ROOT / 'config' / 'kamali2017.yaml'
+FLOOR_LOCKSTEP = 500.0          # steps/s
+FLOOR_MISSED_200HZ = 0.01       # missed-period fraction at 200 Hz
+_TICK = os.sysconf('SC_CLK_TCK')
+_START_LINE = re.compile(r'\]: start$', re.M)
+
+
+def loadavg() -> str:
+    """The 1/5/15-minute load averages."""
+    return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+
+
+def proc_cpu(pid) -> Optional[float]:
+    """CPU time (user + system) of a process in s (None once it is gone)."""
+    try:
+        text = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(')') + 2:].split()    # after "pid (comm) "
+    if fields[0] in ('Z', 'X'):
+        return None                 # a zombie's times may already be folded away
+    return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+class CpuMonitor(threading.Thread):
+    """Samples the CPU time of the run's node processes (pids.json) until they exit."""
+
+    def __init__(self, out: Path, period: float = 0.1):
+        super().__init__(daemon=True)
+        self.out = out
+        self.period = period
+        self.pids: Dict[str, int] = {}
+        self.last: Dict[str, float] = {}
+        self.at_start: Dict[str, float] = {}
+        self.self_at_start: Optional[float] = None
+        self.self_at_end: Optional[float] = None
+        self.t_start: Optional[float] = None
+        self.stop_flag = threading.Event()
+
+    def run(self) -> None:
+        pids_file = self.out / 'pids.json'
+        log = self.out / 'logs' / 'plant_sim.log'
+        while not self.stop_flag.is_set() and not self.pids:
+            if pids_file.exists():
+                try:
+                    self.pids = json.loads(pids_file.read_text())
+                except ValueError:
+                    pass
+            time.sleep(0.02)
+        while not self.stop_flag.is_set():
+            alive = 0
+            for name, pid in self.pids.items():
+                c = proc_cpu(pid)
+                if c is not None:
+                    self.last[name] = c
+                    alive += 1
+            if self.t_start is None:
+                try:
+                    started = bool(_START_LINE.search(log.read_text()))
+                except OSError:
+                    started = False
+                if started:
+                    self.t_start = time.monotonic()
+                    self.at_start = dict(self.last)
+                    self.self_at_start = time.process_time()
+            if self.t_start is not None and self.self_at_end is None and \
+                    proc_cpu(self.pids.get('plant_sim')) is None:
+                self.self_at_end = time.process_time()    # the plant has ended the run
+            if alive == 0:
+                break
+            time.sleep(self.period)
+
+    def table(self) -> Dict[str, tuple]:
+        """Per node: (start-up CPU s, run CPU s)."""
+        out = {}
+        for name in self.pids:
+            total = self.last.get(name, float('nan'))
+            s0 = self.at_start.get(name, float('nan'))
+            out[name] = (s0, total - s0)
+        if self.self_at_start is not None and self.self_at_end is not None:
+            out['(launcher)'] = (float('nan'), self.self_at_end - self.self_at_start)
+        return out
+
+
+def _domain(i: int) -> int:
+    return 1 + (os.getpid() * 13 + i * 7) % 101
+
+
+def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path]) -> dict:
+    """One run_graph call in a temporary directory; the figures of the run."""
+    scn = load_scenario(KAMALI, sets)
+    ctx = tempfile.TemporaryDirectory(prefix='bench_graph_') if keep is None else None
+    base = Path(ctx.name) if ctx else keep / f'{i:02d}_{label}'
+    out = base / 'run'
+    out.mkdir(parents=True, exist_ok=True)
+    mon = CpuMonitor(out)
+    la0 = loadavg()
+    mon.start()
+    try:
+        metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False)
+    finally:
+        mon.stop_flag.set()
+        mon.join(2.0)
+    fig = {'label': label, 'mode': mode, 'dt': scn.dt, 'load_before': la0,
+           'load_after': loadavg(), 'status': metrics.get('status'),
+           'message': metrics.get('message', ''), 'run': metrics['run'], 'cpu': mon.table(),
+           'wall_run': metrics['run']['wall_s_run']}
+    if mode == 'realtime':
+        fig.update(_realtime_figures(out, scn.dt, metrics))
+    if ctx:
+        ctx.cleanup()
+    return fig
+
+
+def _realtime_figures(out: Path, dt: float, metrics: dict) -> dict:
+    from ftc_ros.bag import read_messages
+    f: Dict[str, object] = {}
+    tf = out / 'timing.json'
+    if tf.exists():
+        t = json.loads(tf.read_text())
+        steps = max(int(t.get('steps', 0)), 1)
+        missed = t.get('missed_count', t.get('missed', 0))     # count, or per-tick flags
+        n_missed = int(np.sum(missed)) if isinstance(missed, list) else int(missed)
+        f['steps'] = int(t.get('steps', 0))
+        f['missed'] = n_missed
+        f['missed_fraction'] = n_missed / steps
+        lat = np.asarray(t.get('latency_s', []), float) * 1e3
+        lat = lat[np.isfinite(lat)]
+        f['latency_ms'] = ((float(np.median(lat)), float(np.percentile(lat, 99)),
+                            float(lat.max())) if lat.size else (np.nan,) * 3)
+        f['latency_n'] = int(lat.size)
+        f['watchdog'] = len(t.get('watchdog') or [])
+    f['report_timing'] = metrics.get('timing')
+    times = np.array([tn for _, tn, _ in read_messages(out / 'bag', ['/plant/state'],
+                                                        raw=True)], dtype=np.int64)
+    if times.size > 2:
+        d = np.diff(times) / 1e6
+        f['period_ms'] = (float(np.median(d)), float(np.percentile(d, 99)), float(d.max()),
+                          float(np.mean(d > 1.5 * dt * 1e3)))
+    return f
+
+
+def _cpu_lines(fig: dict) -> List[str]:
+    wall = max(fig['wall_run'], 1e-9)
+    names = [n for n in NODES if n in fig['cpu']] + \
+        [n for n in fig['cpu'] if n not in NODES]
+    lines = []
+    for n in names:
+        s0, run = fig['cpu'][n]
+        lines.append(f'    {n:20s} start-up {s0:6.2f} s   run {run:6.2f} s '
+                     f'({100 * run / wall:5.1f} % of a core)')
+    total = sum(v[1] for v in fig['cpu'].values() if np.isfinite(v[1]))
+    lines.append(f'    {"total":20s} {"":17s}run {total:6.2f} s ({100 * total / wall:5.1f} % '
+                 f'of a core; {os.cpu_count()} cores)')
+    return lines
+
+
+def print_lockstep(fig: dict) -> None:
+    r = fig['run']
+    print(f'lockstep dt {fig["dt"]:g} s: {r["steps"]} steps in {r["wall_s_run"]:.2f} s = '
+          f'{r["steps_per_s"]:.0f} steps/s   status {fig["status"]}   '
+          f'load {fig["load_before"]} -> {fig["load_after"]}')
+    _priority_line(fig)
+    for line in _cpu_lines(fig):
+        print(line)
+
+
+def _priority_line(fig: dict) -> None:
+    prio = fig['run'].get('priority')
+    if prio:
+        print(f'    priority {prio["how"]}: ' +
+              ', '.join(f'{n} {v}' for n, v in prio['nodes'].items()))
+
+
+def print_realtime(fig: dict) -> None:
+    hz = 1.0 / fig['dt']
+    lat = fig.get('latency_ms', (np.nan,) * 3)
+    per = fig.get('period_ms', (np.nan,) * 4)
+    print(f'realtime {hz:5.0f} Hz: {fig.get("steps", 0)} steps, missed '
+          f'{fig.get("missed", 0)} ({100 * fig.get("missed_fraction", np.nan):.2f} %), '
+          f'latency median/p99/max {lat[0]:.3f}/{lat[1]:.3f}/{lat[2]:.1f} ms '
+          f'({fig.get("latency_n", 0)} samples), status {fig["status"]}, '
+          f'watchdog events {fig.get("watchdog", 0)}   '
+          f'load {fig["load_before"]} -> {fig["load_after"]}')
+    print(f'    state period at the recorder median/p99/max {per[0]:.3f}/{per[1]:.3f}/'
+          f'{per[2]:.1f} ms, {100 * per[3]:.2f} % > 1.5 dt')
+    rt = fig.get('report_timing') or {}
+    if rt:
+        print(f'    report timing block: missed_periods {rt.get("missed_periods")}, '
+              f'missed_fraction {rt.get("missed_fraction")}')
+    if fig['message']:
+        print(f'    message: {fig["message"].splitlines()[0]}')
+    _priority_line(fig)
+    for line in _cpu_lines(fig):
+        print(line)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--lockstep-steps', type=int, default=5000)
+    ap.add_argument('--lockstep-dt', type=float, default=0.002)
+    ap.add_argument('--rates', default='200,500,1000', help='realtime rates in Hz')
+    ap.add_argument('--rt-seconds', type=float, default=15.0)
+    ap.add_argument('--repeat', type=int, default=1, help='lockstep runs')
+    ap.add_argument('--executor', choices=['events', 'single'], default=None,
+                    help='FTC_ROS_EXECUTOR of the node processes (default: as set)')
+    ap.add_argument('--priority', choices=['off', 'nice', 'fifo'], default=None,
+                    help='FTC_ROS_PRIORITY of the runs: raise the control chain (plant, '
+                         'controller, injector) once the nodes are ready (default: as set)')
+    ap.add_argument('--no-lockstep', action='store_true')
+    ap.add_argument('--no-realtime', action='store_true')
+    ap.add_argument('--keep', type=Path, default=None, help='keep the runs under DIR')
+    args = ap.parse_args(argv)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('MPLBACKEND', 'Agg')
+    if args.executor:
+        os.environ['FTC_ROS_EXECUTOR'] = args.executor
+    if args.priority:
+        os.environ['FTC_ROS_PRIORITY'] = '' if args.priority == 'off' else args.priority
+    print(f'bench_graph: {KAMALI.name}, executor {os.environ.get("FTC_ROS_EXECUTOR", "events")}'
+          f', priority {os.environ.get("FTC_ROS_PRIORITY") or "off"}, {os.cpu_count()} cores, '
+          f'load {loadavg()}')
+    i = 0
+    lock, rts = [], []
+    if not args.no_lockstep:
+        dur = args.lockstep_steps * args.lockstep_dt
+        sets = [f'scenario.dt={args.lockstep_dt}', f'scenario.duration={dur}',
+                f'failures.times=[{0.3 * dur:g}, {0.6 * dur:g}]']
+        for _ in range(args.repeat):
+            fig = run_once('lockstep', sets, 'lockstep', i, args.keep)
+            i += 1
+            print_lockstep(fig)
+            lock.append(fig)
+    if not args.no_realtime:
+        dur = args.rt_seconds
+        for hz in [float(h) for h in args.rates.split(',') if h.strip()]:
+            sets = [f'scenario.dt={1.0 / hz:g}', f'scenario.duration={dur}',
+                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
+            fig = run_once(f'rt{hz:g}', sets, 'realtime', i, args.keep)
+            i += 1
+            print_realtime(fig)
+            rts.append(fig)
+    print('floors:')
+    if lock:
+        best = max(f['run']['steps_per_s'] for f in lock)
+        print(f'  lockstep >= {FLOOR_LOCKSTEP:.0f} steps/s: {best:.0f} '
+              f'({"met" if best >= FLOOR_LOCKSTEP else "MISSED"})')
+    for f in rts:
+        if abs(1.0 / f['dt'] - 200.0) < 1e-6 and 'missed_fraction' in f:
+            mf = f['missed_fraction']
+            print(f'  realtime 200 Hz missed <= {100 * FLOOR_MISSED_200HZ:.0f} %: '
+                  f'{100 * mf:.2f} % ({"met" if mf <= FLOOR_MISSED_200HZ else "MISSED"})')
+    print(f'load at the end {loadavg()}')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
