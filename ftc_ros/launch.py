@@ -418,16 +418,17 @@ def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
     return res
 
 
-DEMO_SETS = ['scenario.dt=0.002', 'scenario.duration=30.0', 'failures.times=[10.0, 20.0]']
-DEMO_INJECT = 20.0
+DEMO_SETS = ['scenario.dt=0.002', 'scenario.duration=24.0', 'failures.times=[8.0, 16.0]',
+             'controller.freeze_time=6.0']
+DEMO_INJECT = 16.0
 
 
 def demo(out: Optional[str]) -> int:
     """The README's main job: Kamali 2017 through the node graph in lockstep.
 
-    The scenario of config/kamali2017.yaml at dt = 2 ms for 30 s (15 000 steps)
-    with its two failures moved to 10 s and 20 s, so the run fits in about a
-    minute: the four nodes and the recorder as separate processes; the second
+    The scenario of config/kamali2017.yaml at dt = 2 ms for 24 s (12 000 steps)
+    with its two failures moved to 8 s and 16 s (the frozen baseline freezes
+    at 6 s), so the run fits in about a minute: the four nodes and the recorder as separate processes; the second
     failure (u21 stuck at 0.5) is taken out of the schedule and injected
     through the injector's ``~/inject`` service while the run goes. Bag,
     report (with the offline baselines beside it) and run.json are written.
