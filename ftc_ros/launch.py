@@ -428,9 +428,10 @@ def demo(out: Optional[str]) -> int:
 
     The scenario of config/kamali2017.yaml at dt = 2 ms for 24 s (12 000 steps)
     with its two failures moved to 8 s and 16 s (the frozen baseline freezes
-    at 6 s), so the run fits in about a minute: the four nodes and the recorder as separate processes; the second
-    failure (u21 stuck at 0.5) is taken out of the schedule and injected
-    through the injector's ``~/inject`` service while the run goes. Bag,
+    at 6 s), so the run fits in about a minute: the four nodes and the recorder
+    as separate processes; the second failure (u21 stuck at 0.5) is taken out
+    of the schedule and injected through the injector's ``~/inject`` service
+    while the run goes. Bag,
     report (with the offline baselines beside it) and run.json are written.
     """
     from .cli import _find_config, _prepare_out

@@ -195,6 +195,14 @@ READY_NEEDS = {
 }
 
 
+#: realtime differences: the reference model does not follow plant/state
+READY_NEEDS_REALTIME = {
+    'plant_sim': {'pub': {'plant/state': 2, 'failures/events': 1},
+                  'sub': {'actuators/applied': 1}},
+    'reference_model': {'pub': {'reference/state': 2}, 'sub': {}},
+}
+
+
 def _matched(node: Node, topic: str, kind: str) -> int:
     name = topic if topic.startswith('/') else node.resolve_topic_name(topic)
     total = 0
@@ -211,6 +219,8 @@ class ReadyReporter:
     def __init__(self, node: Node, key: str):
         self.node = node
         self.needs = READY_NEEDS.get(key, {'pub': {}, 'sub': {}})
+        if getattr(node, 'mode', 'lockstep') == 'realtime':
+            self.needs = READY_NEEDS_REALTIME.get(key, self.needs)
         self.pub = node.create_publisher(String, '/ftc/ready', latched_qos())
         self.done = False
         self.timer = node.create_timer(0.05, self._poll)

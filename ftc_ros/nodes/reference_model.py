@@ -2,7 +2,7 @@
 
 Lockstep: publishes reference/state for steps up to the plant's step plus
 graph.reference_window (it follows plant/state). Realtime: a wall-clock timer
-at dt.
+at dt (no subscription).
 """
 from __future__ import annotations
 
@@ -29,7 +29,11 @@ class ReferenceModelNode(Node):
         self.diag = Diagnostics(self)
         self.plant_k = 0
         self.recent = {}
-        self.create_subscription(PlantState, 'plant/state', self._plant, qos)
+        if self.mode == 'lockstep':
+            # lockstep paces the window on the plant's step; realtime runs on the timer alone
+            # (following every state there cost the plant a delivery and this node a wake-up
+            # per step for nothing)
+            self.create_subscription(PlantState, 'plant/state', self._plant, qos)
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         if not self.g['graph.wait_for_start']:
             self.gate.start_now()
