@@ -104,7 +104,8 @@ def test_realtime_controller_killed_watchdog_engages(tmp_path, domain_id):
     events = [m for t, _, m in read_messages(out / 'bag', ['/failures/events'])]
     wd = [e for e in events if e.source == 2]
     assert wd, text
-    assert 'injector watchdog' in wd[0].message
+    # the injector's watchdog engages (the plant's may fire too: same timeout, a race)
+    assert any('injector watchdog' in e.message for e in wd), [e.message for e in wd]
     info = read_info(out / 'bag')
     assert info['topics']['/plant/state'][1] > 1000
     metrics = json.loads((out / 'report' / 'metrics.json').read_text())
