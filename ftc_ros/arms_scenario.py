@@ -19,9 +19,9 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from .core.actuators import MODE_ALIASES, LOSS_OF_EFFECTIVENESS, FailureSpec, mode_from_name
+from .core.actuators import MODE_ALIASES, FailureSpec
 from .params import Field, ParamsError, apply_overrides, load_params_file, validate
-from .scenario import ScenarioError
+from .scenario import ScenarioError, parse_failures
 
 BIG = 1.0e9
 N_C = 3
@@ -253,23 +253,7 @@ def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
     if np.any(lower >= upper):
         raise ScenarioError(f'{file}: actuators.lower_limits: expected below upper_limits, '
                             f'found {lower.tolist()} vs {upper.tolist()}')
-    failures = []
-    fa = p['failures.actuators'] or []
-    for key in ('failures.modes', 'failures.values', 'failures.times'):
-        if fa and p[key] is None:
-            raise ScenarioError(f'{file}: {key}: expected {len(fa)} entries (one per failure), '
-                                f'found missing')
-    for i, act in enumerate(fa):
-        if act not in names:
-            raise ScenarioError(f'{file}: failures.actuators[{i}]: expected one of '
-                                f'{", ".join(names)}, found {act!r}')
-        mode = mode_from_name(p['failures.modes'][i])
-        val = p['failures.values'][i]
-        if mode == LOSS_OF_EFFECTIVENESS and not 0.0 < val < 1.0:
-            raise ScenarioError(f'{file}: failures.values[{i}]: expected a loss-of-effectiveness '
-                                f'factor in (0, 1), found {val}')
-        dur = p['failures.durations'][i] if p['failures.durations'] else 0.0
-        failures.append(FailureSpec(names.index(act), mode, val, p['failures.times'][i], dur))
+    failures = parse_failures(p, names, file)
     max_f = p['controller.max_failures']
     if max_f is None:
         max_f = N - N_C

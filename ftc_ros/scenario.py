@@ -208,6 +208,28 @@ def _signal(expr: str, key: str, file: str) -> Signal:
         raise ScenarioError(f'{file}: {key}: expected an expression in t, found {expr!r}: {exc}')
 
 
+def parse_failures(p: Dict[str, object], names: Sequence[str], file: str) -> List[FailureSpec]:
+    """The failure schedule (parallel lists ``failures.*``) as FailureSpecs, checked."""
+    failures = []
+    fa = p['failures.actuators'] or []
+    for key in ('failures.modes', 'failures.values', 'failures.times'):
+        if fa and p[key] is None:
+            raise ScenarioError(f'{file}: {key}: expected {len(fa)} entries (one per failure), '
+                                f'found missing')
+    for i, act in enumerate(fa):
+        if act not in names:
+            raise ScenarioError(f'{file}: failures.actuators[{i}]: expected one of '
+                                f'{", ".join(names)}, found {act!r}')
+        mode = mode_from_name(p['failures.modes'][i])
+        val = p['failures.values'][i]
+        if mode == LOSS_OF_EFFECTIVENESS and not 0.0 < val < 1.0:
+            raise ScenarioError(f'{file}: failures.values[{i}]: expected a loss-of-effectiveness '
+                                f'factor in (0, 1), found {val}')
+        dur = p['failures.durations'][i] if p['failures.durations'] else 0.0
+        failures.append(FailureSpec(names.index(act), mode, val, p['failures.times'][i], dur))
+    return failures
+
+
 def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '') -> KamaliScenario:
     """Typed scenario from a validated flat parameter dict (raises ScenarioError)."""
     p = validate(dict(p), KAMALI_SCHEMA, file)
@@ -244,23 +266,7 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
     if np.any(np.roots(lam).real >= 0):
         raise ScenarioError(f'{file}: controller.lambda: expected a Hurwitz polynomial, found '
                             f'roots {np.roots(lam).tolist()}')
-    failures = []
-    fa = p['failures.actuators'] or []
-    for key in ('failures.modes', 'failures.values', 'failures.times'):
-        if fa and p[key] is None:
-            raise ScenarioError(f'{file}: {key}: expected {len(fa)} entries (one per failure), '
-                                f'found missing')
-    for i, act in enumerate(fa):
-        if act not in names:
-            raise ScenarioError(f'{file}: failures.actuators[{i}]: expected one of '
-                                f'{", ".join(names)}, found {act!r}')
-        mode = mode_from_name(p['failures.modes'][i])
-        val = p['failures.values'][i]
-        if mode == LOSS_OF_EFFECTIVENESS and not 0.0 < val < 1.0:
-            raise ScenarioError(f'{file}: failures.values[{i}]: expected a loss-of-effectiveness '
-                                f'factor in (0, 1), found {val}')
-        dur = p['failures.durations'][i] if p['failures.durations'] else 0.0
-        failures.append(FailureSpec(names.index(act), mode, val, p['failures.times'][i], dur))
+    failures = parse_failures(p, names, file)
     delay = _signal(p['plant.delay'], 'plant.delay', file)
     dist_texts = p['plant.disturbance'] or []
     for i, s in enumerate(dist_texts):
