@@ -19,15 +19,12 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from .core.actuators import MODE_ALIASES, FailureSpec
+from .core.actuators import FailureSpec
 from .params import Field, ParamsError, apply_overrides, load_params_file, validate
-from .scenario import ScenarioError, parse_failures
+from .scenario import FAILURE_SCHEMA, ScenarioError, parse_failures
 
 BIG = 1.0e9
 N_C = 3
-
-_MODES = sorted(MODE_ALIASES)
-
 
 def _m(p):
     return p['arms.count']
@@ -35,11 +32,6 @@ def _m(p):
 
 def _mn(p):
     return p['arms.count'] * p['arms.joints']
-
-
-def _nfail(p: dict) -> int:
-    names = p.get('failures.actuators')
-    return len(names) if names else 0
 
 
 ARMS_SCHEMA: Dict[str, Field] = {
@@ -100,18 +92,7 @@ ARMS_SCHEMA: Dict[str, Field] = {
                                     doc='lower torque limit per joint (default -1e9)'),
     'actuators.upper_limits': Field('float[]', required=False, default=None, size=_mn,
                                     doc='upper torque limit per joint (default 1e9)'),
-    'failures.actuators': Field('str[]', required=False, default=None,
-                                doc='scheduled failures: actuator names'),
-    'failures.modes': Field('str[]', required=False, default=None,
-                            size=lambda p: _nfail(p), choices=_MODES,
-                            doc='scheduled failures: modes'),
-    'failures.values': Field('float[]', required=False, default=None,
-                             size=lambda p: _nfail(p), doc='scheduled failures: values'),
-    'failures.times': Field('float[]', required=False, default=None, min=0.0,
-                            size=lambda p: _nfail(p), doc='scheduled failures: start times (s)'),
-    'failures.durations': Field('float[]', required=False, default=None, min=0.0,
-                                size=lambda p: _nfail(p),
-                                doc='scheduled failures: durations (s, 0 = permanent)'),
+    **FAILURE_SCHEMA,
     'reference.start': Field('float[]', size=3, doc='start pose (x, y, phi) of the move'),
     'reference.goal': Field('float[]', size=3, doc='goal pose (x, y, phi) of the move'),
     'reference.start_time': Field('float', required=False, default=0.0, min=0.0,

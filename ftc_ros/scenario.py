@@ -28,6 +28,22 @@ BIG = 1.0e9
 
 _MODES = sorted(MODE_ALIASES)
 
+#: the failure schedule: parallel lists, the same keys for every system
+FAILURE_SCHEMA: Dict[str, Field] = {
+    'failures.actuators': Field('str[]', required=False, default=None,
+                                doc='scheduled failures: actuator names'),
+    'failures.modes': Field('str[]', required=False, default=None,
+                            size=lambda p: _nfail(p), choices=_MODES,
+                            doc='scheduled failures: modes'),
+    'failures.values': Field('float[]', required=False, default=None,
+                             size=lambda p: _nfail(p), doc='scheduled failures: values'),
+    'failures.times': Field('float[]', required=False, default=None, min=0.0,
+                            size=lambda p: _nfail(p), doc='scheduled failures: start times (s)'),
+    'failures.durations': Field('float[]', required=False, default=None, min=0.0,
+                                size=lambda p: _nfail(p),
+                                doc='scheduled failures: durations (s, 0 = permanent)'),
+}
+
 KAMALI_SCHEMA: Dict[str, Field] = {
     'scenario.name': Field('str', doc='scenario name used in reports'),
     'scenario.system': Field('str', choices=['kamali'], doc='which plant/controller family'),
@@ -72,18 +88,7 @@ KAMALI_SCHEMA: Dict[str, Field] = {
     'actuators.upper_limits': Field('float[]', required=False, default=None,
                                     size=lambda p: p['plant.num_inputs'],
                                     doc='upper limit per actuator (default 1e9)'),
-    'failures.actuators': Field('str[]', required=False, default=None,
-                                doc='scheduled failures: actuator names'),
-    'failures.modes': Field('str[]', required=False, default=None,
-                            size=lambda p: _nfail(p), choices=_MODES,
-                            doc='scheduled failures: modes'),
-    'failures.values': Field('float[]', required=False, default=None,
-                             size=lambda p: _nfail(p), doc='scheduled failures: values'),
-    'failures.times': Field('float[]', required=False, default=None, min=0.0,
-                            size=lambda p: _nfail(p), doc='scheduled failures: start times (s)'),
-    'failures.durations': Field('float[]', required=False, default=None, min=0.0,
-                                size=lambda p: _nfail(p),
-                                doc='scheduled failures: durations (s, 0 = permanent)'),
+    **FAILURE_SCHEMA,
     'reference.r': Field('str[]', size=lambda p: p['plant.num_outputs'],
                          doc='reference input r(t), one expression per output'),
     'reference.a_m': Field('float[]', size=lambda p: p['plant.num_outputs'], min=0.0,
