@@ -32,9 +32,13 @@ import numpy as np
 
 from .core.actuators import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
+from .core.roles import pattern_checker, warm_up
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.05
+#: how long the launcher waits for every node to report its endpoints matched (kernels are
+#: compiled before the nodes start, so this covers process start-up and discovery)
+STARTUP_TIMEOUT_S = 120.0
 
 #: the nodes every step waits for in turn (plant/state -> command -> applied -> plant)
 CHAIN = ('plant_sim', 'adaptive_controller', 'failure_injector')
@@ -224,6 +228,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     timing_file = out / 'timing.json'
     extra = {'plant_sim': ['-p', f'graph.timing_file:={timing_file}']}
     t_wall0 = time.monotonic()
+    # Compile every kernel here, once, into numba's on-disk cache: the nodes then load it
+    # in about a second each. Left to them, five processes on a cold cache compile the
+    # same kernels side by side (17 s alone for the arms, minutes on a loaded 2-core box).
+    warm_up(scn)
+    pattern_checker(scn)
     graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
@@ -261,14 +270,16 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     status, message = STATUS_OK, ''
     injected = []
     try:
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while len(state['ready']) < len(NODES):
             ex.spin_once(timeout_sec=0.05)
             dead = graph.dead()
             if dead:
                 raise GraphError(f'{dead[0]} exited during start-up:\n{graph.log_tail(dead[0])}')
             if time.monotonic() > deadline:
-                raise GraphError(f'nodes not matched after 60 s; ready: {sorted(state["ready"])}')
+                waiting = sorted(set(NODES) - state['ready'])
+                raise GraphError(f'nodes not matched after {STARTUP_TIMEOUT_S:.0f} s; not ready: '
+                                 f'{", ".join(waiting)}; ready: {sorted(state["ready"])}')
         if priority:
             prio_done = graph.raise_priority(priority)
         t_matched = time.monotonic()

@@ -61,8 +61,23 @@ class Procs:
                 p.wait()
 
 
+@pytest.fixture(scope='session')
+def compiled_kernels():
+    """Every kernel of both shipped systems compiled once into numba's on-disk cache.
+
+    Nodes a test starts then load it instead of compiling side by side on a cold
+    cache (a fresh CI machine), which can outlast any start-up wait.
+    """
+    from ftc_ros.core.roles import pattern_checker, warm_up
+    from ftc_ros.scenario import load_any_scenario
+    for cfg in sorted(CONFIG.glob('*.yaml')):
+        scn = load_any_scenario(cfg)
+        warm_up(scn)
+        pattern_checker(scn)
+
+
 @pytest.fixture
-def procs(tmp_path):
+def procs(tmp_path, compiled_kernels):
     """Start helper processes; every one is cleaned up after the test."""
     ps = Procs(tmp_path)
     yield ps
