@@ -73,6 +73,31 @@ def _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz):
 
 
 @njit
+def _task_terms(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, r, E, Yz):
+    """What both control laws start from: r_z (eq. (10)), E and Y_z at the pose x.
+
+    Writes r (3), E (nm, 3), Yz (3, n_theta); returns the kinematics' STATUS_* code
+    (E and Yz are not written when it is not ok).
+    """
+    m = lengths.shape[0]
+    n = lengths.shape[1]
+    e = np.empty(3)
+    ed = np.empty(3)
+    vz = np.empty(3)
+    dvz = np.empty(3)
+    _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz)
+    q = np.empty((m, n))
+    dq = np.empty((m, n))
+    th = np.empty((m, n))
+    dth = np.empty((m, n))
+    Ed = np.empty((m * n, 3))
+    st = arms_kinematics(x[0:3], x[3:6], geo, lengths, sing_tol, q, dq, th, dth, E, Ed)
+    if st == STATUS_OK:
+        task_regressor(vz, dvz, th, dth, E, Ed, lengths, gravity, Yz)
+    return st
+
+
+@njit
 def pattern_pinv(E, live, Hp):
     """H_p = E_(p) (E_(p)^T E_(p))^-1 for every pattern (live: (Np, nm) 0/1 masks).
 
@@ -117,30 +142,17 @@ def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, la
     1 - sigma_p; theta (nm, Np, n_theta), rho (nm, Np, 3), kh (nm, Np, 3).
     Returns a STATUS_* code of the kinematics (v = 0 when it is not ok).
     """
-    m = lengths.shape[0]
-    n = lengths.shape[1]
-    N = m * n
+    N = lengths.shape[0] * lengths.shape[1]
     Np = live.shape[0]
     nt = theta.shape[2]
-    e = np.empty(3)
-    ed = np.empty(3)
     r = np.empty(3)
-    vz = np.empty(3)
-    dvz = np.empty(3)
-    _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz)
-    q = np.empty((m, n))
-    dq = np.empty((m, n))
-    th = np.empty((m, n))
-    dth = np.empty((m, n))
     E = np.empty((N, 3))
-    Ed = np.empty((N, 3))
-    st = arms_kinematics(x[0:3], x[3:6], geo, lengths, sing_tol, q, dq, th, dth, E, Ed)
+    Yz = np.empty((3, nt))
+    st = _task_terms(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, r, E, Yz)
     if st != STATUS_OK:
         for j in range(N):
             v[j] = 0.0
         return st
-    Yz = np.empty((3, nt))
-    task_regressor(vz, dvz, th, dth, E, Ed, lengths, gravity, Yz)
     Hp = np.empty((Np, N, 3))
     pattern_pinv(E, live, Hp)
     z = np.empty(nt)
@@ -183,29 +195,16 @@ def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, la
 def arms_computed_torque_step(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, k0,
                               theta_true, v):
     """Failure-unaware computed torque with the true model: v = H_healthy (Y_z theta - K_0 r_z)."""
-    m = lengths.shape[0]
-    n = lengths.shape[1]
-    N = m * n
+    N = lengths.shape[0] * lengths.shape[1]
     nt = theta_true.shape[0]
-    e = np.empty(3)
-    ed = np.empty(3)
     r = np.empty(3)
-    vz = np.empty(3)
-    dvz = np.empty(3)
-    _errors(x, ym, ymd, ymdd, lam, e, ed, r, vz, dvz)
-    q = np.empty((m, n))
-    dq = np.empty((m, n))
-    th = np.empty((m, n))
-    dth = np.empty((m, n))
     E = np.empty((N, 3))
-    Ed = np.empty((N, 3))
-    st = arms_kinematics(x[0:3], x[3:6], geo, lengths, sing_tol, q, dq, th, dth, E, Ed)
+    Yz = np.empty((3, nt))
+    st = _task_terms(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, r, E, Yz)
     if st != STATUS_OK:
         for j in range(N):
             v[j] = 0.0
         return st
-    Yz = np.empty((3, nt))
-    task_regressor(vz, dvz, th, dth, E, Ed, lengths, gravity, Yz)
     f = np.empty(3)
     for a in range(3):
         acc = -k0[a] * r[a]

@@ -35,15 +35,13 @@ from .arms_controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
                               arms_estimate_norms, build_pattern_set, failure_label,
                               path_jacobians)
 from .assumptions import reachable_patterns
-from .engine import failure_records
+from .engine import drive_blocks, failure_records
 from .jit import njit
 from .manipulators import (GEO_BANGLE, STATUS_OK, STATUS_TEXT, ArmsModel, ArmsPlant, arm_ik,
                            arm_jacobian, arms_joint_states, arms_plant_step, grasp_pose, inv3)
 from .result import STATUS_DIVERGED, RunResult
 from .result import STATUS_OK as RESULT_OK
 from .timebase import steps_for
-
-BLOCK = 4096
 
 
 # --------------------------------------------------------------------------- reference model
@@ -250,13 +248,9 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
                 v=np.empty((K, N)), u=np.empty((K, N)), est=np.empty((K, P)),
                 q=np.empty((K, N)), dq=np.empty((K, N)))
     fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
-    nfl = 0
-    k = 0
-    status = 0
-    while k < K:
-        cnt = min(BLOCK - (k % BLOCK), K - k)
-        sl = slice(k, k + cnt)
-        done, status, nfl = arms_run_block(
+
+    def block(k, cnt, sl, nfl):
+        return arms_run_block(
             k, cnt, scn.dt_ns, ctrl.kind_id, ref.start, ref.goal, ref.t0, ref.T,
             pl.x, md.geo, md.lengths, md.gravity, md.theta, md.sing_tol, pl.bound,
             ctrl.lam, ctrl.k0, ctrl.live, ctrl.theta, ctrl.rho, ctrl.kh, ctrl.g_theta,
@@ -266,14 +260,10 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
             act.ev_state, act.n_ev, act.fired,
             logs['x'][sl], logs['ym'][sl], logs['ymd'][sl], logs['v'][sl], logs['u'][sl],
             logs['est'][sl], logs['q'][sl], logs['dq'][sl], fired_log, nfl)
-        k += done
-        if status != 0:
-            break
+    k, status, nfl = drive_blocks(K, block, logs)
     # keep the role objects' step counters in step with the compiled loop
     pl.k = ctrl.k = act.k = k
     pl.status = status
-    for key in logs:
-        logs[key] = logs[key][:k]
     t = (np.arange(k, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
     y = logs['x'][:, 0:3].copy()
     res = RunResult(

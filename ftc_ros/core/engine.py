@@ -14,7 +14,7 @@ bit-identical to the offline run.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Optional
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
@@ -167,6 +167,27 @@ def build_system(scn, kind: Optional[str] = None) -> KamaliSystem:
                         SignalTable(scn.reference, scn.dt_ns), resid)
 
 
+def drive_blocks(K: int, block: Callable, logs: Dict[str, np.ndarray]):
+    """Run a compiled block kernel over K steps, BLOCK steps per call (both systems).
+
+    ``block(k, count, log_slice, nfl) -> (done, status, nfl)`` runs steps k .. k+count-1
+    into the preallocated logs; nfl counts the fired-event rows. Stops at the first
+    nonzero plant status, trims the logs to the steps done; returns (steps, status, nfl).
+    """
+    k = 0
+    status = 0
+    nfl = 0
+    while k < K:
+        cnt = min(BLOCK - (k % BLOCK), K - k)
+        done, status, nfl = block(k, cnt, slice(k, k + cnt), nfl)
+        k += done
+        if status != 0:
+            break
+    for key in logs:
+        logs[key] = logs[key][:k]
+    return k, status, nfl
+
+
 def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = None) -> RunResult:
     """Run a scenario offline (deterministic, compiled); returns the time series."""
     sysm = build_system(scn, kind)
@@ -181,13 +202,9 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
                 ym=np.empty((K, M)), v=np.empty((K, N)), u=np.empty((K, N)),
                 est=np.empty((K, P)))
     fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
-    nfl = 0
-    k = 0
-    status = 0
-    while k < K:
-        cnt = min(BLOCK - (k % BLOCK), K - k)
-        sl = slice(k, k + cnt)
-        done, status, nfl = run_block(
+
+    def block(k, cnt, sl, nfl):
+        return run_block(
             k, cnt, scn.dt_ns, sysm.reference_table.range(k, cnt),
             sysm.delay_table.range(k, cnt), sysm.disturbance_table.range(k, cnt),
             ref.ym, ref.a, ref.phi, ref.gam,
@@ -201,12 +218,7 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
             act.ev_state, act.n_ev, act.fired,
             logs['x'][sl], logs['y'][sl], logs['r'][sl], logs['ym'][sl], logs['v'][sl],
             logs['u'][sl], logs['est'][sl], fired_log, nfl)
-        k += done
-        if status != 0:
-            break
-    K_done = k
-    for key in logs:
-        logs[key] = logs[key][:K_done]
+    K_done, status, nfl = drive_blocks(K, block, logs)
     t = (np.arange(K_done, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
     failures = failure_records(act, fired_log[:nfl], scn.dt_ns)
     res = RunResult(
