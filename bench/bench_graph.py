@@ -18,8 +18,9 @@ directory and ROS domain, and prints:
   sampled every 0.1 s while it lives; the last sample is taken as its total)
   split into start-up (up to the plant's ``start`` log line) and run, plus
   the launcher process (this one) over the run;
-* the load average (``/proc/loadavg``) before and after each run: the
-  figures depend on what else the machine runs.
+* the load average (``/proc/loadavg``) before and after each run, and the
+  share of CPU time the hypervisor stole from this VM during it (``steal``,
+  /proc/stat): the figures depend on what else the machine, and its host, runs.
 
 The project's floors (a benchmark, not a test): lockstep >= 500 steps/s,
 realtime at 200 Hz with <= 1 % missed periods; the last lines say which hold.
@@ -56,6 +57,17 @@ _START_LINE = re.compile(r'\]: start$', re.M)
 def loadavg() -> str:
     """The 1/5/15-minute load averages."""
     return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+
+
+def cpu_counters() -> List[int]:
+    """The machine's aggregate CPU counters (jiffies, the ``cpu`` line of /proc/stat)."""
+    return [int(v) for v in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:]]
+
+
+def steal_share(before: List[int], after: List[int]) -> float:
+    """Share of CPU time the hypervisor took from this VM between two cpu_counters()."""
+    d = [b - a for a, b in zip(before, after)]
+    return d[7] / max(sum(d), 1) if len(d) > 7 else float('nan')
 
 
 def proc_cpu(pid) -> Optional[float]:
@@ -143,6 +155,7 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     out.mkdir(parents=True, exist_ok=True)
     mon = CpuMonitor(out)
     la0 = loadavg()
+    c0 = cpu_counters()
     mon.start()
     try:
         metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False)
@@ -152,7 +165,7 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     fig = {'label': label, 'mode': mode, 'dt': scn.dt, 'load_before': la0,
            'load_after': loadavg(), 'status': metrics.get('status'),
            'message': metrics.get('message', ''), 'run': metrics['run'], 'cpu': mon.table(),
-           'wall_run': metrics['run']['wall_s_run']}
+           'wall_run': metrics['run']['wall_s_run'], 'steal': steal_share(c0, cpu_counters())}
     if mode == 'realtime':
         fig.update(_realtime_figures(out, scn.dt, metrics))
     if ctx:
@@ -207,7 +220,7 @@ def print_lockstep(fig: dict) -> None:
     r = fig['run']
     print(f'lockstep dt {fig["dt"]:g} s: {r["steps"]} steps in {r["wall_s_run"]:.2f} s = '
           f'{r["steps_per_s"]:.0f} steps/s   status {fig["status"]}   '
-          f'load {fig["load_before"]} -> {fig["load_after"]}')
+          f'load {fig["load_before"]} -> {fig["load_after"]}, steal {100 * fig["steal"]:.1f} %')
     _priority_line(fig)
     for line in _cpu_lines(fig):
         print(line)
@@ -229,7 +242,7 @@ def print_realtime(fig: dict) -> None:
           f'latency median/p99/max {lat[0]:.3f}/{lat[1]:.3f}/{lat[2]:.1f} ms '
           f'({fig.get("latency_n", 0)} samples), status {fig["status"]}, '
           f'watchdog events {fig.get("watchdog", 0)}   '
-          f'load {fig["load_before"]} -> {fig["load_after"]}')
+          f'load {fig["load_before"]} -> {fig["load_after"]}, steal {100 * fig["steal"]:.1f} %')
     print(f'    state period at the recorder median/p99/max {per[0]:.3f}/{per[1]:.3f}/'
           f'{per[2]:.1f} ms, {100 * per[3]:.2f} % > 1.5 dt')
     rt = fig.get('report_timing') or {}

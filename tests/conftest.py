@@ -93,3 +93,26 @@ def node_exe(name: str) -> str:
 def python() -> str:
     """The interpreter running the tests."""
     return sys.executable
+
+
+# -- why a flaky test was rerun (pytest-rerunfailures keeps only the last try's report) ----
+
+_RERUNS = []
+
+
+def pytest_runtest_logreport(report):
+    """Keep the failure of every try that pytest-rerunfailures reran."""
+    if report.outcome == 'rerun':
+        crash = getattr(report.longrepr, 'reprcrash', None)
+        text = crash.message if crash is not None else str(report.longrepr)
+        _RERUNS.append((report.nodeid, text.strip().splitlines()[:12]))
+
+
+def pytest_terminal_summary(terminalreporter):
+    """Print those failures at the end of the run (a rerun that passed is still a signal)."""
+    if _RERUNS:
+        terminalreporter.section('reruns and why')
+        for nodeid, lines in _RERUNS:
+            terminalreporter.write_line(f'RERUN {nodeid}:')
+            for line in lines:
+                terminalreporter.write_line(f'    {line}')

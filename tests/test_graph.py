@@ -69,10 +69,12 @@ def test_realtime_200hz_tracks_like_offline(tmp_path, domain_id):
     scn = load_scenario(KAMALI, sets)
     rt = json.loads((out / 'report' / 'metrics.json').read_text())
     off = compute_metrics(run_offline(scn))
-    assert rt['status'] == 'ok' and rt['verdict']['bounded']
+    timing = rt.get('timing')     # in the messages: a late period explains a high peak
+    assert rt['status'] == 'ok' and rt['verdict']['bounded'], (rt['status'], timing)
     assert len(rt['failures']) == 2
     for f_rt, f_off in zip(rt['failures'], off['failures']):
-        assert f_rt['peak_error'] < 2.0 * f_off['peak_error'], (f_rt, f_off)
+        assert f_rt['peak_error'] < 2.0 * f_off['peak_error'], \
+            (f_rt['peak_error'], f_off['peak_error'], timing)
     # the report carries the loop timing (figures, not asserted: tests do not time)
     assert rt['timing']['latency_samples'] > 1000 and 'missed_fraction' in rt['timing']
 
