@@ -148,25 +148,31 @@ class Graph:
             return ''
 
     def stop(self, timeout: float = 15.0) -> Dict[str, int]:
-        """SIGINT every process (recorder last), wait, SIGKILL what is left; exit codes."""
-        order = [n for n in NODES if n != 'bag_recorder'] + ['bag_recorder']
-        for name in order:
+        """Stop the nodes, then the recorder; SIGKILL what outlives its time; exit codes.
+
+        The nodes get SIGINT and, on their way out, wait (up to 2 s) until the recorder
+        has acknowledged what they published; only once they are gone does the recorder
+        get SIGTERM, take what is queued, and close the bag.
+        """
+        codes: Dict[str, int] = {}
+        nodes = [n for n in NODES if n != 'bag_recorder']
+        self._stop_group(nodes, signal.SIGINT, timeout, codes)
+        self._stop_group(['bag_recorder'], signal.SIGTERM, timeout + 30.0, codes)
+        return codes
+
+    def _stop_group(self, names, sig, timeout: float, codes: Dict[str, int]) -> None:
+        for name in names:
             p = self.procs[name]
             if p.poll() is None:
-                # the recorder gets SIGTERM: it drains what is in flight, then closes the bag
-                p.send_signal(signal.SIGTERM if name == 'bag_recorder' else signal.SIGINT)
+                p.send_signal(sig)
         deadline = time.monotonic() + timeout
-        codes = {}
-        for name in order:
+        for name in names:
             p = self.procs[name]
-            # the recorder may still be draining and closing the bag: give it longer
-            extra = 30.0 if name == 'bag_recorder' else 0.0
             try:
-                codes[name] = p.wait(max(0.1, deadline + extra - time.monotonic()))
+                codes[name] = p.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 p.kill()
                 codes[name] = p.wait()
-        return codes
 
 
 def _moved_failures(scn, inject_at: Sequence[float]):

@@ -261,6 +261,31 @@ class StartGate:
             self._cb()
 
 
+#: how long a node, on its way out, waits for its reliable subscribers to acknowledge what
+#: it published (the bag recorder above all)
+FLUSH_TIMEOUT_S = 2.0
+
+
+def flush_publishers(node: Node, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
+    """Wait until every reliable publisher's messages are acknowledged by its subscribers.
+
+    A reliable writer destroyed with samples unacknowledged loses them for readers
+    that had not received them yet (a process exits faster than DDS retransmits):
+    the last states and commands of a run went missing from the bag. Best-effort
+    publishers return at once. True when all were acknowledged within ``timeout_s``.
+    """
+    from rclpy.duration import Duration
+    t_end = time.monotonic() + timeout_s
+    ok = True
+    for pub in list(node.publishers):
+        left = max(0.0, t_end - time.monotonic())
+        try:
+            ok = pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+        except Exception:  # noqa: BLE001 - a publisher already gone: nothing to wait for
+            pass
+    return ok
+
+
 class _StartupFailed(Exception):
     """The node could not be built from its parameters (already logged)."""
 
@@ -333,6 +358,7 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
             try:
                 if hasattr(node, 'on_shutdown'):
                     node.on_shutdown()
+                flush_publishers(node)
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - shutting down anyway
                 pass
