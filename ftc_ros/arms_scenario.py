@@ -14,14 +14,13 @@ k + 1; actuators are ordered the same way and their group is the arm index.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
 from .core.actuators import FailureSpec
-from .params import Field, ParamsError, apply_overrides, load_params_file, validate
-from .scenario import FAILURE_SCHEMA, ScenarioError, parse_failures
+from .params import Field, ParamsError, validate
+from .scenario import FAILURE_SCHEMA, ScenarioError, load_with, parse_failures
 
 BIG = 1.0e9
 N_C = 3
@@ -274,12 +273,7 @@ def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
 
 def load_arms_scenario(path, overrides: Optional[Sequence[str]] = None) -> ArmsScenario:
     """Read, validate and build an arms scenario file; ``overrides`` are ``KEY=VALUE`` strings."""
-    path = str(path)
-    pf = load_params_file(path)
-    params = pf.params_for(None)
-    if overrides:
-        params = apply_overrides(params, list(overrides), ARMS_SCHEMA)
-    return build_arms_scenario(params, path, Path(path).read_text())
+    return load_with(path, overrides, ARMS_SCHEMA, build_arms_scenario)
 
 
 __all__ = ['ARMS_SCHEMA', 'ArmsScenario', 'ScenarioError', 'ParamsError',

@@ -302,14 +302,21 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
         baselines=list(p['report.baselines'] or []), text=text)
 
 
+def load_with(path, overrides: Optional[Sequence[str]], schema, build):
+    """Read a scenario file, apply ``KEY=VALUE`` overrides against ``schema``, ``build`` it.
+
+    ``build(params, path, text)`` validates and returns the scenario object.
+    """
+    path = str(path)
+    params = load_params_file(path).params_for(None)
+    if overrides:
+        params = apply_overrides(params, list(overrides), schema)
+    return build(params, path, Path(path).read_text())
+
+
 def load_scenario(path, overrides: Optional[Sequence[str]] = None) -> KamaliScenario:
     """Read, validate and build a scenario file; ``overrides`` are ``KEY=VALUE`` strings."""
-    path = str(path)
-    pf = load_params_file(path)
-    params = pf.params_for(None)
-    if overrides:
-        params = apply_overrides(params, list(overrides), KAMALI_SCHEMA)
-    return build_scenario(params, path, Path(path).read_text())
+    return load_with(path, overrides, KAMALI_SCHEMA, build_scenario)
 
 
 def load_any_scenario(path, overrides: Optional[Sequence[str]] = None):
