@@ -354,6 +354,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     res = result_from_bag(out / 'bag', scn, mode)
     res.status = status if status != STATUS_OK else res.status
     res.message = message or res.message
+    if mode == 'lockstep' and state['end'] is not None:
+        check_bag_complete(res, state['end'][1])
     if mode == 'realtime' and timing_file.exists():
         res.timing = json.loads(timing_file.read_text())
     from .report import write_report
@@ -370,6 +372,18 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     (out / 'run.json').write_text(json.dumps(run_info, indent=2))
     metrics['run'] = run_info
     return metrics
+
+
+def check_bag_complete(res: RunResult, plant_steps: int) -> None:
+    """Lockstep: the plant ran steps 0 .. plant_steps-1; a bag holding fewer lost its end.
+
+    Such a result is marked STATUS_ERROR with a message saying how much is there (a
+    run that is otherwise ok must not report ok on a truncated record).
+    """
+    if res.status == STATUS_OK and res.steps < plant_steps:
+        res.status = STATUS_ERROR
+        res.message = (f'the bag holds steps 0..{res.steps - 1} of the {plant_steps} the '
+                       f'plant ran (see logs/bag_recorder.log)')
 
 
 def result_from_bag(bag: Path, scn, mode: str) -> RunResult:

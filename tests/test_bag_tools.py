@@ -370,6 +370,20 @@ def test_offline_bag_check_controller_report_and_readers(tmp_path):
     assert len(rows) == 4001
 
 
+def test_a_lockstep_bag_that_lost_its_end_is_never_reported_ok(tmp_path):
+    from ftc_ros.launch import check_bag_complete, result_from_bag
+    path, scn, res = kamali_offline_bag(tmp_path, sets=('scenario.duration=0.5',))
+    whole = result_from_bag(path, scn, 'lockstep')
+    K = whole.steps          # the offline bag's last state carries FINISHED: K = 999 of 1000
+    assert K >= res.steps - 1 and whole.status == 'ok'
+    check_bag_complete(whole, K)
+    assert whole.status == 'ok', whole.message
+    short = result_from_bag(path, scn, 'lockstep')
+    check_bag_complete(short, K + 3)                # the plant ran 3 steps the bag lacks
+    assert short.status == 'error'
+    assert f'steps 0..{K - 1} of the {K + 3}' in short.message
+
+
 # ---------------------------------------------------------------------------------------
 # through the node graph
 # ---------------------------------------------------------------------------------------
