@@ -270,9 +270,10 @@ def flush_publishers(node: Node, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
     """Wait until every reliable publisher's messages are acknowledged by its subscribers.
 
     A reliable writer destroyed with samples unacknowledged loses them for readers
-    that had not received them yet (a process exits faster than DDS retransmits):
-    the last states and commands of a run went missing from the bag. Best-effort
-    publishers return at once. True when all were acknowledged within ``timeout_s``.
+    that had not received them yet (a process exits faster than DDS retransmits),
+    so under load the last states and commands of a run could miss the bag.
+    Best-effort publishers return at once. True when all were acknowledged within
+    ``timeout_s``.
     """
     from rclpy.duration import Duration
     t_end = time.monotonic() + timeout_s
