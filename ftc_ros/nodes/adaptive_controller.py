@@ -15,8 +15,8 @@ from ftc_msgs.msg import ActuatorCommand, ControllerStatus, PlantState, Referenc
 from rclpy.node import Node
 
 from ..core.roles import make_roles, warm_up
-from .common import (Diagnostics, ReadyReporter, control_qos, finite_vector, float_array,
-                     graph_parameters, run_node, scenario_from_parameters)
+from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
+                     float_array, graph_parameters, run_node, scenario_from_parameters)
 
 
 class AdaptiveController(Node):
@@ -47,7 +47,7 @@ class AdaptiveController(Node):
         self.bad_inputs = 0
         self.create_subscription(PlantState, 'plant/state', self._state, qos)
         self.create_subscription(ReferenceState, 'reference/state', self._reference, qos)
-        self.create_timer(1.0, self._diagnostics)
+        create_timer(self, 1.0, self._diagnostics)
         if self.g['graph.wait_for_start']:
             self.ready = ReadyReporter(self, self.get_name())
         self.get_logger().info(f'{self.scn.name}: controller {self.ctrl.kind}, {self.mode}')

@@ -19,7 +19,7 @@ from rclpy.node import Node
 from ..bag import BagError
 from ..bag_tools import Playback, Player, PlayOptions, stats_text
 from ..params import Field, ParamsError, validate
-from .common import declare_schema, run_node
+from .common import create_timer, declare_schema, run_node
 
 PLAYER_SCHEMA = {
     'bag.path': Field('str', doc='bag directory (or .mcap file) to play'),
@@ -63,7 +63,7 @@ class BagPlayer(Node):
             raise ParamsError('<parameters of bag_player>', 'bag.path', 'a bag that can be '
                               'played', f'{p["bag.path"]}: {exc}') from None
         self.finished = False
-        self.timer = self.create_timer(0.05, self._poll)
+        self.timer = create_timer(self, 0.05, self._poll)
         self.get_logger().info(f'playing {len(self.player.pb)} messages of {p["bag.path"]} at '
                                f'rate {opts.rate:g}')
         self.player.start()

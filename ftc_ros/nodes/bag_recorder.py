@@ -41,7 +41,7 @@ from ..bag import (CONTRACT_TOPICS, META_RECORDING, META_SCENARIO, SCENARIO_TOPI
 from ..bag_tools import (STEP_TYPES, StepGaps, msg_class, offered_qos_yaml, qos_dict,
                          recording_qos, step_of)
 from ..params import Field, ParamsError, validate
-from .common import Diagnostics, ReadyReporter, declare_schema, run_node
+from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
 
 RECORDER_SCHEMA = {
     'bag.path': Field('str', doc='output bag directory (must not exist or be empty)'),
@@ -133,11 +133,11 @@ class BagRecorder(Node):
         self.sim_now = 0
         self._signals = 0
         self.finished = False
-        self.discovery_timer = self.create_timer(0.1, self._discover)
+        self.discovery_timer = create_timer(self, 0.1, self._discover)
         self._discover()
-        self.flush_timer = self.create_timer(self.flush_period, self._flush)
+        self.flush_timer = create_timer(self, self.flush_period, self._flush)
         self.diag = Diagnostics(self)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+        self.diag_timer = create_timer(self, 1.0, self._diagnostics)
         self.ready = ReadyReporter(self, 'bag_recorder')
         signal.signal(signal.SIGINT, self._on_signal)
         signal.signal(signal.SIGTERM, self._on_signal)

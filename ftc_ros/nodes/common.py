@@ -7,6 +7,7 @@ same schema and validation as the offline engine), build the role object of
 from __future__ import annotations
 
 import array
+import inspect
 import math
 import signal
 import sys
@@ -213,6 +214,23 @@ def _matched(node: Node, topic: str, kind: str) -> int:
     return total
 
 
+_NO_ARGS = inspect.Signature()
+
+
+def create_timer(node: Node, period_s: float, callback: Callable[[], None]):
+    """``node.create_timer`` for a callback that takes no TimerInfo, without its per-call cost.
+
+    rclpy inspects a timer callback's signature on every call (to pass a TimerInfo
+    to callbacks that ask for one); for a bound method that took 70 us a call here,
+    a third of an empty timer callback and a sixth of the realtime plant's tick. A
+    plain function carrying a preset ``__signature__`` makes the inspection a lookup.
+    """
+    def call() -> None:
+        callback()
+    call.__signature__ = _NO_ARGS
+    return node.create_timer(period_s, call)
+
+
 class ReadyReporter:
     """Publishes the node's name on /ftc/ready once its endpoints have matched their peers."""
 
@@ -223,7 +241,7 @@ class ReadyReporter:
             self.needs = READY_NEEDS_REALTIME.get(key, self.needs)
         self.pub = node.create_publisher(String, '/ftc/ready', latched_qos())
         self.done = False
-        self.timer = node.create_timer(0.05, self._poll)
+        self.timer = create_timer(node, 0.05, self._poll)
 
     def _poll(self) -> None:
         if self.done:

@@ -24,9 +24,9 @@ from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE
                               SOURCE_NAMES,
                               SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
 from ..core.roles import make_roles, warm_up, pattern_checker
-from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
-                     graph_parameters, latched_qos, run_node, scenario_from_parameters,
-                     stamp_from_ns, wall)
+from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
+                     float_array, graph_parameters, latched_qos, run_node,
+                     scenario_from_parameters, stamp_from_ns, wall)
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
@@ -70,9 +70,9 @@ class FailureInjector(Node):
             self.gate.start_now()
 
     def _start(self) -> None:
-        self.create_timer(1.0, self._diagnostics)
+        create_timer(self, 1.0, self._diagnostics)
         if self.mode == 'realtime':
-            self.create_timer(self.scn.dt, self._watchdog)
+            create_timer(self, self.scn.dt, self._watchdog)
 
     # -- per step -----------------------------------------------------------------------------
     def _command(self, msg: ActuatorCommand) -> None:

@@ -20,8 +20,9 @@ from rosgraph_msgs.msg import Clock
 from ..core.plant import STATUS_OK
 from ..core.roles import make_roles, warm_up
 from ..core.timebase import steps_for
-from .common import (Diagnostics, StartGate, control_qos, events_qos, finite_vector, float_array,
-                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns, wall)
+from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
+                     float_array, graph_parameters, run_node, scenario_from_parameters,
+                     stamp_from_ns, wall)
 
 
 def object_pose(y, stamp):
@@ -137,12 +138,12 @@ class PlantSim(Node):
         self.get_logger().info('start')
         if self.mode == 'lockstep':
             self._publish_state()
-            self.timer = self.create_timer(min(0.1, self.g['graph.resend_timeout']), self._resend)
+            self.timer = create_timer(self, min(0.1, self.g['graph.resend_timeout']), self._resend)
         else:
             self.t_start = wall()
             self._publish_state()
-            self.timer = self.create_timer(self.scn.dt, self._tick)
-        self.diag_timer = self.create_timer(1.0, self._diagnostics)
+            self.timer = create_timer(self, self.scn.dt, self._tick)
+        self.diag_timer = create_timer(self, 1.0, self._diagnostics)
 
     def _diagnostics(self) -> None:
         vals = {'step': self.plant.k, 'mode': self.mode, 'bad_inputs': self.bad_inputs}

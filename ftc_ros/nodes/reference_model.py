@@ -10,8 +10,8 @@ from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
 from ..core.roles import make_roles, warm_up
-from .common import (Diagnostics, StartGate, control_qos, float_array, graph_parameters, run_node,
-                     scenario_from_parameters, stamp_from_ns)
+from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
+                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns)
 
 
 class ReferenceModelNode(Node):
@@ -60,8 +60,8 @@ class ReferenceModelNode(Node):
         if self.mode == 'lockstep':
             self._fill()
         else:
-            self.create_timer(self.scn.dt, self._publish_next)
-        self.create_timer(1.0, lambda: self.diag.publish(0, 'ok', {'step': self.ref.k}))
+            create_timer(self, self.scn.dt, self._publish_next)
+        create_timer(self, 1.0, lambda: self.diag.publish(0, 'ok', {'step': self.ref.k}))
 
     def _plant(self, msg: PlantState) -> None:
         if self.mode != 'lockstep' or not self.gate.started:
