@@ -3,7 +3,8 @@
 Subscribes plant/state and reference/state, publishes actuators/command and
 controller/status. Lockstep: computes step k once it holds plant state k and
 reference k; a resent state k gets the same command again. Realtime: computes
-on every new plant state with the latest reference (zero-order hold).
+on every new plant state with reference k (the reference model runs half a
+period ahead), or the newest reference when k's is not there (zero-order hold).
 """
 from __future__ import annotations
 
@@ -79,6 +80,10 @@ class AdaptiveController(Node):
             return
         if self.mode == 'realtime':
             self.latest_ref = vals
+            self.refs[msg.step] = vals
+            if len(self.refs) > 32:         # keep the last 16 steps' (best effort drops some)
+                for old in [j for j in self.refs if j < msg.step - 16]:
+                    del self.refs[old]
             return
         if msg.step >= self.ctrl.k:
             self.refs[msg.step] = vals
@@ -105,7 +110,8 @@ class AdaptiveController(Node):
                 self.pending[k] = msg
                 return
         else:
-            ref = self.latest_ref
+            # the reference of this step (it runs half a period ahead), else the newest
+            ref = self.refs.get(k, self.latest_ref)
             if ref is None:
                 return
             self.ctrl.set_step(k)

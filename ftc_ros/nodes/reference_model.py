@@ -2,7 +2,8 @@
 
 Lockstep: publishes reference/state for steps up to the plant's step plus
 graph.reference_window (it follows plant/state). Realtime: a wall-clock timer
-at dt (no subscription).
+at dt (no subscription), half a period ahead of the plant's: reference k is
+published at (k - 1/2) dt after the start signal.
 """
 from __future__ import annotations
 
@@ -60,8 +61,17 @@ class ReferenceModelNode(Node):
         if self.mode == 'lockstep':
             self._fill()
         else:
-            create_timer(self, self.scn.dt, self._publish_next)
+            # half a period ahead of the plant: reference k goes out at (k - 1/2) dt after the
+            # start, so it is there when plant state k is (the plant's tick k is at k dt), and
+            # the two timers do not wake at the same instant on a machine with few cores
+            self._publish_next()
+            self._lead = create_timer(self, 0.5 * self.scn.dt, self._begin_periodic)
         create_timer(self, 1.0, lambda: self.diag.publish(0, 'ok', {'step': self.ref.k}))
+
+    def _begin_periodic(self) -> None:
+        self._lead.cancel()
+        self._publish_next()
+        create_timer(self, self.scn.dt, self._publish_next)
 
     def _plant(self, msg: PlantState) -> None:
         if self.mode != 'lockstep' or not self.gate.started:
