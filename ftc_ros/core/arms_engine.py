@@ -35,7 +35,7 @@ from .arms_controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
                               arms_estimate_norms, build_pattern_set, failure_label,
                               path_jacobians)
 from .assumptions import reachable_patterns
-from .engine import drive_blocks, failure_records
+from .engine import drive_blocks, failure_records, log_actuation
 from .jit import njit
 from .manipulators import (GEO_BANGLE, STATUS_OK, STATUS_TEXT, ArmsModel, ArmsPlant, arm_ik,
                            arm_jacobian, arms_joint_states, arms_plant_step, grasp_pose, inv3)
@@ -146,14 +146,7 @@ def arms_run_block(k0, count, dt_ns, kind, ref_start, ref_goal, ref_t0, ref_T,
                                            lam, k0_gain, theta_true, v)
         nf = actuator_step(k, v, lower, upper, mode, ubar, eff, since_k, owner, last_u,
                            ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired, u)
-        for qq in range(min(nf, fired.shape[0])):
-            if nfl < fired_log.shape[0]:
-                fired_log[nfl, 0] = k
-                fired_log[nfl, 1] = fired[qq]
-                nfl += 1
-        for j in range(N):
-            log_v[s, j] = v[j]
-            log_u[s, j] = u[j]
+        nfl = log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u)
         if kind == 0:
             arms_estimate_norms(theta, rho, kh, log_est[s])
         if st != STATUS_OK:

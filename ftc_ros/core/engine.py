@@ -46,6 +46,24 @@ def theta_norms(theta, offs, integ, out):
 
 
 @njit
+def log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u):
+    """Log one step of a block loop after actuator_step (both offline engines).
+
+    Its nf fired events go to fired_log as (k, code) rows while room is left; v and
+    u go to row s of log_v and log_u. Returns the new row count of fired_log.
+    """
+    for q in range(min(nf, fired.shape[0])):
+        if nfl < fired_log.shape[0]:
+            fired_log[nfl, 0] = k
+            fired_log[nfl, 1] = fired[q]
+            nfl += 1
+    for j in range(v.shape[0]):
+        log_v[s, j] = v[j]
+        log_u[s, j] = u[j]
+    return nfl
+
+
+@njit
 def run_block(k0, count, dt_ns, rtab, dtab, ftab,
               ym, a_m, ref_phi, ref_gam,
               x, C, ring_x, ring_dx, x_hist, A, Ad, B, Bf, bound,
@@ -84,14 +102,7 @@ def run_block(k0, count, dt_ns, rtab, dtab, ftab,
                     gamma_i, robust, boundary, adapt_until, use_y, x2_e, groups, w, vo, v)
         nf = actuator_step(k, v, lower, upper, mode, ubar, eff, since_k, owner, last_u,
                            ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired, u)
-        for q in range(min(nf, fired.shape[0])):
-            if nfl < fired_log.shape[0]:
-                fired_log[nfl, 0] = k
-                fired_log[nfl, 1] = fired[q]
-                nfl += 1
-        for j in range(N):
-            log_v[s, j] = v[j]
-            log_u[s, j] = u[j]
+        nfl = log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u)
         theta_norms(theta, offs, integ, log_est[s])
         st = delay_plant_step(k, dt_ns, x, ring_x, ring_dx, x_hist, A, Ad, B, Bf, u,
                               dtab[2 * s:2 * s + 3, 0], ftab[2 * s:2 * s + 3], bound)
