@@ -34,6 +34,13 @@ def first_difference(a, b):
     return int(neq[0]) if neq.size else None
 
 
+def assert_bit_identical(graph, offline, dt):
+    """y, u, e, v and x of two runs equal at every step; else name the first step differing."""
+    for name in ('y', 'u', 'e', 'v', 'x'):
+        k = first_difference(getattr(graph, name), getattr(offline, name))
+        assert k is None, f'{name} differs first at step {k} (t = {k * dt} s)'
+
+
 def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     out = tmp_path / 'run'
     sets = [a for s in LOCKSTEP_SETS for a in ('--set', s)]
@@ -45,9 +52,7 @@ def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     graph = result_from_bag(out / 'bag', scn, 'lockstep')
     offline = run_offline(scn)
     assert graph.steps == offline.steps == 10_000
-    for name in ('y', 'u', 'e', 'v', 'x'):
-        k = first_difference(getattr(graph, name), getattr(offline, name))
-        assert k is None, f'{name} differs first at step {k} (t = {k * scn.dt} s)'
+    assert_bit_identical(graph, offline, scn.dt)
     run = json.loads((out / 'run.json').read_text())
     assert run['injected_by_service'][0]['actuator'] == 'u21'
     assert [(f.actuator, f.t, f.source) for f in graph.failures] == [
@@ -311,9 +316,7 @@ def test_arms_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     graph = result_from_bag(out / 'bag', scn, 'lockstep')
     offline = arms_offline(scn)
     assert graph.steps == offline.steps == 5000
-    for name in ('y', 'u', 'e', 'v', 'x'):
-        k = first_difference(getattr(graph, name), getattr(offline, name))
-        assert k is None, f'{name} differs first at step {k} (t = {k * scn.dt} s)'
+    assert_bit_identical(graph, offline, scn.dt)
     from ftc_ros.bag import read_info
     topics = read_info(out / 'bag')['topics']
     assert topics['/plant/state'][1] == 5001
