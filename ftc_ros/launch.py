@@ -32,7 +32,7 @@ import numpy as np
 
 from .core.actuators import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
-from .core.roles import pattern_checker, warm_up
+from .core.roles import warm_up
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.05
@@ -238,7 +238,6 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     # in about a second each. Left to them, five processes on a cold cache compile the
     # same kernels side by side (17 s alone for the arms, minutes on a loaded 2-core box).
     warm_up(scn)
-    pattern_checker(scn)
     graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()

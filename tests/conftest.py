@@ -68,12 +68,10 @@ def compiled_kernels():
     Nodes a test starts then load it instead of compiling side by side on a cold
     cache (a fresh CI machine), which can outlast any start-up wait.
     """
-    from ftc_ros.core.roles import pattern_checker, warm_up
+    from ftc_ros.core.roles import warm_up
     from ftc_ros.scenario import load_any_scenario
     for cfg in sorted(CONFIG.glob('*.yaml')):
-        scn = load_any_scenario(cfg)
-        warm_up(scn)
-        pattern_checker(scn)
+        warm_up(load_any_scenario(cfg))
 
 
 @pytest.fixture
