@@ -15,6 +15,12 @@ NODES = [
     'ftc-ros = ftc_ros.cli:main',
 ]
 
+#: the shipped systems, registered the way an outside package registers one
+SYSTEMS = [
+    'kamali = ftc_ros.systems.kamali:SYSTEM',
+    'cooperating_arms = ftc_ros.systems.cooperating_arms:SYSTEM',
+]
+
 setup(
     name=PACKAGE,
     version='0.1.0',
@@ -30,5 +36,5 @@ setup(
     maintainer_email='maintainers@ftc-ros.org',
     description='Adaptive actuator-failure compensation on ROS 2.',
     license='Apache-2.0',
-    entry_points={'console_scripts': NODES},
+    entry_points={'console_scripts': NODES, 'ftc_ros.systems': SYSTEMS},
 )

@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:          # run from a checkout without the colcon environment
     sys.path.insert(0, str(ROOT))
 
-from ftc_ros.arms_scenario import load_arms_scenario  # noqa: E402
-from ftc_ros.core.arms_engine import build_arms_system, run_offline  # noqa: E402
+from ftc_ros.systems.cooperating_arms.scenario import load_arms_scenario  # noqa: E402
+from ftc_ros.systems.cooperating_arms.engine import build_arms_system, run_offline  # noqa: E402
 
 
 def _timed(fn, steps: int) -> np.ndarray:

@@ -20,8 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ftc_ros.core.controller import filter_realisation, zoh  # noqa: E402
-from ftc_ros.core.engine import run_offline  # noqa: E402
+from ftc_ros.systems.kamali.controller import filter_realisation, zoh  # noqa: E402
+from ftc_ros.systems.kamali.engine import run_offline  # noqa: E402
 from ftc_ros.scenario import load_scenario  # noqa: E402
 
 

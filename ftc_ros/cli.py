@@ -22,14 +22,11 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
-import time
-from pathlib import Path
 from typing import List, Optional
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
-EXIT_NOT_BUILT = 3
 
 
 def strip_ros_args(argv: List[str]) -> List[str]:
@@ -49,32 +46,16 @@ def strip_ros_args(argv: List[str]) -> List[str]:
         return out
 
 
-def _not_built(what: str, issue: str) -> int:
-    print(f'ftc-ros: {what} is not built yet ({issue}); nothing was done.', file=sys.stderr)
-    return EXIT_NOT_BUILT
-
-
 def _load(path: str, sets: Optional[List[str]]):
-    from .scenario import load_any_scenario
-    return load_any_scenario(path, sets or [])
-
-
-def _prepare_out(out: Optional[str], name: str) -> Path:
-    if out is None:
-        out = str(Path('out') / f'{name}-{time.strftime("%Y%m%d-%H%M%S")}')
-    p = Path(out)
-    if (p / 'bag').exists() or (p / 'report').exists():
-        raise FileExistsError(f'--out: {p} already holds a bag or report; choose a new directory '
-                              f'(nothing was overwritten)')
-    p.mkdir(parents=True, exist_ok=True)
-    return p
+    from .scenario import load_scenario
+    return load_scenario(path, sets or [])
 
 
 def cmd_check(args) -> int:
     """Validate a scenario and the papers' assumptions for it."""
     scn = _load(args.scenario, args.set)
-    from .checks import check_any
-    rep = check_any(scn)
+    from .systems import system_of
+    rep = system_of(scn).check(scn)
     print(rep.text())
     return EXIT_OK if rep.ok else EXIT_FAILED
 
@@ -82,8 +63,8 @@ def cmd_check(args) -> int:
 def cmd_run(args) -> int:
     """Run a scenario offline, or through the node graph (lockstep / realtime)."""
     scn = _load(args.scenario, args.set)
-    from .checks import check_any
-    rep = check_any(scn)
+    from .systems import system_of
+    rep = system_of(scn).check(scn)
     if not rep.ok:
         print(rep.text(), file=sys.stderr)
         if not args.force:
@@ -92,15 +73,13 @@ def cmd_run(args) -> int:
             return EXIT_FAILED
     if args.duration is not None:
         scn = scn.with_params({'scenario.duration': float(args.duration)})
-    out = _prepare_out(args.out, scn.name)
+    from .paths import prepare_out
+    out = prepare_out(args.out, scn.name)
     if args.mode == 'offline':
         from .runner import run_offline_to
         metrics = run_offline_to(scn, out, baselines=not args.no_baselines)
     else:
-        try:
-            from .launch import run_graph
-        except ImportError:
-            return _not_built(f'--mode {args.mode}', 'issue 4: the ROS 2 node set')
+        from .launch import run_graph
         metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
                             inject=args.inject_at, baselines=not args.no_baselines)
     from .report import summary_text
@@ -130,49 +109,21 @@ def cmd_report(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    """The README's main job: Kamali 2017 through the node graph, one failure by service."""
-    try:
-        from .launch import demo
-    except ImportError:
-        # until the node set lands the main job is the offline run of the first scenario
-        here = Path(__file__).resolve().parent
-        cfg = _find_config('kamali2017.yaml', here)
-        ns = argparse.Namespace(scenario=str(cfg), set=[], force=False, duration=None,
-                                out=args.out, mode='offline', no_baselines=False,
-                                domain_id=None, inject_at=None)
-        return cmd_run(ns)
+    """The README's main job: the default system's demo through the node graph."""
+    from .launch import demo
     return demo(args.out)
-
-
-def _find_config(name: str, here: Path) -> Path:
-    cands = [here.parent / 'config' / name]
-    try:
-        from ament_index_python import get_package_share_directory
-        cands.append(Path(get_package_share_directory('ftc_ros')) / 'config' / name)
-    except Exception:  # noqa: BLE001 - not installed through colcon
-        pass
-    for c in cands:
-        if c.exists():
-            return c
-    raise FileNotFoundError(f'{name}: not found in {", ".join(map(str, cands))}')
 
 
 def _graph_cmd(name: str):
     def run(args) -> int:
-        try:
-            from . import service_client
-        except ImportError:
-            return _not_built(f'ftc-ros {name}', 'issue 4: the failure injector services')
+        from . import service_client
         return getattr(service_client, f'cmd_{name}')(args)
     return run
 
 
 def _bag_cmd(name: str):
     def run(args) -> int:
-        try:
-            from . import bag_tools
-        except ImportError:
-            return _not_built(f'ftc-ros {name}', 'issue 5: replay and repair')
+        from . import bag_tools
         return getattr(bag_tools, f'cmd_{name}')(args)
     return run
 

@@ -32,7 +32,6 @@ import numpy as np
 
 from .core.actuators import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
-from .core.roles import warm_up
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.05
@@ -236,8 +235,9 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     t_wall0 = time.monotonic()
     # Compile every kernel here, once, into numba's on-disk cache: the nodes then load it
     # in about a second each. Left to them, five processes on a cold cache compile the
-    # same kernels side by side (17 s alone for the arms, minutes on a loaded 2-core box).
-    warm_up(scn)
+    # same kernels side by side (17 s for one system here, minutes on a loaded 2-core box).
+    from .systems import system_of
+    system_of(scn).warm_up(scn)
     graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
@@ -432,7 +432,7 @@ def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
     y = stack(ys, 0)
     ym = stack(yms, 0)
     res = RunResult(
-        scenario=scn.name, system=getattr(scn, 'system', 'kamali'),
+        scenario=scn.name, system=scn.system,
         controller=getattr(scn, 'kind', 'adaptive'), dt=scn.dt, t=t,
         x=stack(xs, 0), y=y, r=stack(rs, 0), y_m=ym, e=y - ym if K else y.copy(),
         v=stack(vs, 0), u=stack(us, 0),
@@ -448,37 +448,33 @@ def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
     return res
 
 
-DEMO_SETS = ['scenario.dt=0.002', 'scenario.duration=24.0', 'failures.times=[8.0, 16.0]',
-             'controller.freeze_time=6.0']
-DEMO_INJECT = 16.0
-
-
 def demo(out: Optional[str]) -> int:
-    """The README's main job: Kamali 2017 through the node graph in lockstep.
+    """The README's main job: the default system's demo through the node graph in lockstep.
 
-    The scenario of config/kamali2017.yaml at dt = 2 ms for 24 s (12 000 steps)
-    with its two failures moved to 8 s and 16 s (the frozen baseline freezes
-    at 6 s), so the run fits in about a minute: the four nodes and the recorder
-    as separate processes; the second failure (u21 stuck at 0.5) is taken out
-    of the schedule and injected through the injector's ``~/inject`` service
-    while the run goes. Bag,
-    report (with the offline baselines beside it) and run.json are written.
+    The registry's default system names its demo (:class:`ftc_ros.core.system.DemoSpec`):
+    a scenario file with overrides, so the run fits in about a minute, and the
+    scheduled failures to take out of the schedule and inject through the
+    injector's ``~/inject`` service while the run goes. The four nodes and the
+    recorder run as separate processes; bag, report (with the offline baselines
+    beside it) and run.json are written.
     """
-    from .cli import _find_config, _prepare_out
+    from .paths import find_config, prepare_out
     from .report import summary_text
     from .scenario import load_scenario
-    cfg = _find_config('kamali2017.yaml', Path(__file__).resolve().parent)
-    scn = load_scenario(cfg, DEMO_SETS)
-    outp = _prepare_out(out, 'demo')
-    print(f'ftc_ros demo: {scn.name} through the node graph (lockstep), '
-          f'{" ".join(DEMO_SETS)}; u21 injected by service at {DEMO_INJECT:g} s; out: {outp}')
-    metrics = run_graph(scn, outp, mode='lockstep', inject=[DEMO_INJECT])
+    from .systems import default_system
+    spec = default_system().demo
+    scn = load_scenario(find_config(spec.config), spec.sets)
+    outp = prepare_out(out, 'demo')
+    inj = ', '.join(f'{t:g} s' for t in spec.inject_at)
+    print(f'ftc_ros demo: {scn.name} through the node graph (lockstep): {spec.text}; '
+          f'{" ".join(spec.sets)}; failures at {inj} injected by service; out: {outp}')
+    metrics = run_graph(scn, outp, mode='lockstep', inject=spec.inject_at)
     print(summary_text(metrics))
     run = metrics['run']
-    inj = run['injected_by_service']
+    done = run['injected_by_service']
     print(f'graph: {run["steps"]} steps in {run["wall_s_run"]:.1f} s '
           f'({run["steps_per_s"]:.0f} steps/s, {run["wall_s_total"]:.0f} s with start-up); '
-          f'by service: {inj[0]["message"] if inj else "-"}')
+          f'by service: {done[0]["message"] if done else "-"}')
     print(f'bag:    {outp / "bag"}\nreport: {outp / "report"}')
     return 0 if metrics.get('status') == 'ok' else 1
 

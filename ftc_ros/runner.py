@@ -1,4 +1,4 @@
-"""Offline runs written out like graph runs: a rosbag2/MCAP bag and a report."""
+"""Offline runs of any system, written out like graph runs: a rosbag2/MCAP bag and a report."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,23 +8,18 @@ from .core.result import RunResult
 
 
 def run_offline_any(scn, kind=None, duration=None) -> RunResult:
-    """Offline run of a Kamali or cooperating-arms scenario."""
-    if getattr(scn, 'system', 'kamali') == 'cooperating_arms':
-        from .core.arms_engine import run_offline
-    else:
-        from .core.engine import run_offline
-    return run_offline(scn, kind=kind, duration=duration)
-
-
-BASELINE_LABELS = {'frozen': 'frozen adaptation', 'fixed': 'fixed model matching',
-                   'computed_torque': 'computed torque'}
+    """Offline run of a scenario of any registered system (its engine)."""
+    from .systems import system_of
+    return system_of(scn).run_offline(scn, kind=kind, duration=duration)
 
 
 def run_baselines(scn) -> Dict[str, RunResult]:
-    """The scenario's configured baselines (``report.baselines``), run offline."""
+    """The scenario's configured baselines (``report.baselines``), run offline, by label."""
+    from .systems import system_of
+    labels = system_of(scn).baselines
     out = {}
     for kind in getattr(scn, 'baselines', []) or []:
-        out[BASELINE_LABELS.get(kind, kind)] = run_offline_any(scn, kind=kind)
+        out[labels.get(kind, kind)] = run_offline_any(scn, kind=kind)
     return out
 
 

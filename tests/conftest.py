@@ -68,10 +68,11 @@ def compiled_kernels():
     Nodes a test starts then load it instead of compiling side by side on a cold
     cache (a fresh CI machine), which can outlast any start-up wait.
     """
-    from ftc_ros.core.roles import warm_up
-    from ftc_ros.scenario import load_any_scenario
+    from ftc_ros.scenario import load_scenario
+    from ftc_ros.systems import system_of
     for cfg in sorted(CONFIG.glob('*.yaml')):
-        warm_up(load_any_scenario(cfg))
+        scn = load_scenario(cfg)
+        system_of(scn).warm_up(scn)
 
 
 @pytest.fixture

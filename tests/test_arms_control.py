@@ -12,12 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftc_ros.arms_scenario import ARMS_SCHEMA, ScenarioError, load_arms_scenario
 from ftc_ros.core.actuators import FLOAT, LOSS_OF_EFFECTIVENESS, STUCK
-from ftc_ros.core.arms_controller import KIND_ADAPTIVE, ArmsController, candidate_patterns
-from ftc_ros.core.arms_engine import (build_arms_system, build_model, build_patterns,
-                                      check_arms_scenario, make_arms_controller,
-                                      make_reference, make_roles, pattern_checker, run_offline)
+from ftc_ros.systems.cooperating_arms import SYSTEM
+from ftc_ros.systems.cooperating_arms.controller import (KIND_ADAPTIVE, ArmsController,
+                                                         candidate_patterns)
+from ftc_ros.systems.cooperating_arms.engine import (build_arms_system, build_model,
+                                                     build_patterns, check_arms_scenario,
+                                                     make_arms_controller, make_reference,
+                                                     pattern_checker, run_offline)
+from ftc_ros.systems.cooperating_arms.scenario import (ARMS_SCHEMA, ScenarioError,
+                                                       load_arms_scenario)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config' / 'cooperating_arms.yaml'
@@ -273,7 +277,8 @@ def test_stepwise_roles_are_bit_identical_to_the_compiled_loop(scn, kind):
     """The node roles stepped one at a time give run_offline's bits (one implementation)."""
     s = scn.with_params({'scenario.duration': 0.3, 'failures.times': [0.1]})
     res = run_offline(s, kind=kind)
-    plant, act, ref, ctrl = make_roles(s, kind)
+    roles = SYSTEM.roles(s, kind)
+    plant, act, ref, ctrl = roles.plant, roles.actuators, roles.reference, roles.controller
     K = res.steps
     xs, vs, us, es = (np.empty((K, 6)) for _ in range(4))
     qs = np.empty((K, 6))

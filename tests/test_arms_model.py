@@ -1,4 +1,4 @@
-"""Tests that keep the cooperating-manipulators model honest (ftc_ros.core.manipulators).
+"""Tests that keep the cooperating-manipulators model honest (systems/cooperating_arms).
 
 The task-space model (lumped parameters, Christoffel C, E = J^-1 A) is checked
 against an independent formulation: each arm's inertia matrix built from the
@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from ftc_ros.arms_scenario import load_arms_scenario
-from ftc_ros.core.arms_engine import build_model, make_reference
-from ftc_ros.core.manipulators import (STATUS_IK, STATUS_OK, STATUS_SINGULAR, ArmsModel,
-                                       ArmsPlant, arm_dynamics, arm_regressor,
-                                       lumped_parameters)
+from ftc_ros.systems.cooperating_arms.engine import build_model, make_reference
+from ftc_ros.systems.cooperating_arms.manipulators import (STATUS_IK, STATUS_OK, STATUS_SINGULAR,
+                                                           ArmsModel, ArmsPlant, arm_dynamics,
+                                                           arm_regressor, lumped_parameters)
+from ftc_ros.systems.cooperating_arms.scenario import load_arms_scenario
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'cooperating_arms.yaml'
 HC = 1e-30  # complex-step size

@@ -8,10 +8,10 @@ import scipy.signal
 from conftest import KAMALI
 from ftc_ros.core import actuators as act_mod
 from ftc_ros.core.actuators import ActuatorLayer, FailureSpec
-from ftc_ros.core.assumptions import check_scenario
-from ftc_ros.core.controller import filter_realisation, nominal_matching, zoh
+from ftc_ros.systems.kamali.assumptions import check_scenario
+from ftc_ros.systems.kamali.controller import filter_realisation, nominal_matching, zoh
 from ftc_ros.core.expr import ExprError, Signal
-from ftc_ros.core.plant import DelayPlant
+from ftc_ros.systems.kamali.plant import DelayPlant
 from ftc_ros.core.signals import SignalTable
 from ftc_ros.core.expr import VectorSignal
 from ftc_ros.params import ParamsError
@@ -166,7 +166,7 @@ def test_nu0_below_observability_index_fails_a3():
 
 def test_nominal_matching_is_exact_for_paper_plant():
     scn = load_scenario(KAMALI)
-    from ftc_ros.core.engine import nominal_input_matrix
+    from ftc_ros.systems.kamali.engine import nominal_input_matrix
     Ke, K1, K2, Kr, resid = nominal_matching(scn.A, nominal_input_matrix(scn), scn.C, scn.lam,
                                              scn.a_m)
     assert resid < 1e-8

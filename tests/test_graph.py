@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import KAMALI, node_exe
-from ftc_ros.core.engine import run_offline
+from ftc_ros.systems.kamali.engine import run_offline
 from ftc_ros.launch import result_from_bag
 from ftc_ros.report import compute_metrics
 from ftc_ros.scenario import load_scenario
@@ -305,14 +305,14 @@ ARMS_STUCK = KAMALI.parent / 'cooperating_arms_stuck.yaml'
 
 
 def test_arms_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
-    from ftc_ros.core.arms_engine import run_offline as arms_offline
-    from ftc_ros.scenario import load_any_scenario
+    from ftc_ros.systems.cooperating_arms.engine import run_offline as arms_offline
+    from ftc_ros.scenario import load_scenario
     out = tmp_path / 'arms'
     sets = ['scenario.duration=5.0']
     proc = ftc_ros('run', ARMS, '--mode', 'lockstep', '--out', out, '--no-baselines',
                    '--domain-id', domain_id, '--set', sets[0])
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    scn = load_any_scenario(ARMS, sets)
+    scn = load_scenario(ARMS, sets)
     graph = result_from_bag(out / 'bag', scn, 'lockstep')
     offline = arms_offline(scn)
     assert graph.steps == offline.steps == 5000
@@ -323,8 +323,8 @@ def test_arms_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
 
 
 def test_arms_stuck_torque_injected_by_service_stays_bounded(tmp_path, domain_id):
-    from ftc_ros.scenario import load_any_scenario
-    scn = load_any_scenario(ARMS_STUCK)
+    from ftc_ros.scenario import load_scenario
+    scn = load_scenario(ARMS_STUCK)
     f = scn.failures[0]
     out = tmp_path / 'stuck'
     proc = ftc_ros('run', ARMS_STUCK, '--mode', 'lockstep', '--out', out, '--no-baselines',

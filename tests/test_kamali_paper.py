@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import KAMALI
-from ftc_ros.core.engine import run_offline
+from ftc_ros.systems.kamali.engine import run_offline
 from ftc_ros.core.result import STATUS_DIVERGED, STATUS_OK
 from ftc_ros.report import compute_metrics
 from ftc_ros.scenario import load_scenario

@@ -7,7 +7,7 @@ Per actuator j:  u_j = sigma_j * u_bar_j + (1 - sigma_j) * k_j * v_j, clipped to
 mode                   sigma  u_bar / k
 =====================  =====  ===========================================
 HEALTHY                0      k = 1
-STUCK                  1      u_bar = value          (Kamali 2017, eq. (5))
+STUCK                  1      u_bar = value          (a stuck failure)
 LOCK_IN_PLACE          1      u_bar = u_j applied at the step before failure
 FLOAT                  1      u_bar = 0
 HARD_OVER              1      u_bar = upper limit (value >= 0) or lower limit
@@ -25,6 +25,7 @@ and the offline engine both call.
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass
 from typing import List, Optional, Sequence
 
@@ -58,14 +59,24 @@ def mode_from_name(name: str) -> int:
         raise ValueError(f'mode: expected one of {", ".join(MODE_NAMES)}, found {name!r}')
 
 
+#: the actuator layer's arrays as one kernel argument (limits, per-actuator state, the
+#: event table, the fired list); a namedtuple, so numba caches the kernels that take it
+ActBundle = namedtuple('ActBundle', 'lower upper mode ubar eff since_k owner last_u ev_k ev_end '
+                                    'ev_act ev_mode ev_val ev_state fired')
+
+
 @njit
-def actuator_step(k, v, lower, upper, mode, ubar, eff, since_k, owner, last_u,
-                  ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired, u):
+def actuator_step(k, v, a, n_ev, u):
     """Apply the events due at step k, then the actuator law. Returns #events fired.
 
-    ``fired`` receives the indices of the events that changed a mode at this
+    ``a`` is the layer's :data:`ActBundle`; its first ``n_ev`` events are live.
+    ``a.fired`` receives the indices of the events that changed a mode at this
     step (activations, then expiries written as -(index + 1)).
     """
+    lower, upper, mode, ubar, eff, since_k, owner, last_u = (
+        a.lower, a.upper, a.mode, a.ubar, a.eff, a.since_k, a.owner, a.last_u)
+    ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, fired = (
+        a.ev_k, a.ev_end, a.ev_act, a.ev_mode, a.ev_val, a.ev_state, a.fired)
     nf = 0
     # expiries first: an actuator repaired at k can fail again at k
     for e in range(n_ev):
@@ -152,6 +163,7 @@ class ActuatorLayer:
         self.since_k = np.zeros(self.N, dtype=np.int64)
         self.owner = -np.ones(self.N, dtype=np.int64)
         self.last_u = np.zeros(self.N)
+        self._bundle: Optional[ActBundle] = None
         self._alloc(capacity)
         self.n_ev = 0
         self.specs: List[FailureSpec] = []
@@ -171,6 +183,14 @@ class ActuatorLayer:
                 arr[:n] = getattr(self, key)[:n]
         for key, arr in new.items():
             setattr(self, key, arr)
+        self._bundle = None
+
+    @property
+    def bundle(self) -> ActBundle:
+        """The arrays as one kernel argument (rebuilt when the event table grows)."""
+        if self._bundle is None:
+            self._bundle = ActBundle(*(getattr(self, f) for f in ActBundle._fields))
+        return self._bundle
 
     def index_of(self, name: str) -> int:
         """Actuator index for a name; ValueError listing the names."""
@@ -200,16 +220,31 @@ class ActuatorLayer:
         """Per-step function: events due at step k, then u = actuator law(v)."""
         if u is None:
             u = np.empty(self.N)
-        self.n_fired = actuator_step(
-            self.k, np.asarray(v, dtype=float), self.lower, self.upper, self.mode, self.ubar,
-            self.eff, self.since_k, self.owner, self.last_u, self.ev_k, self.ev_end,
-            self.ev_act, self.ev_mode, self.ev_val, self.ev_state, self.n_ev, self.fired, u)
+        self.n_fired = actuator_step(self.k, np.asarray(v, dtype=float), self.bundle, self.n_ev,
+                                     u)
         self.k += 1
         return u
 
     def fired_events(self) -> List[int]:
         """Event indices fired at the last step (negative = -(e+1) for an expiry)."""
         return [int(e) for e in self.fired[:min(self.n_fired, self.fired.shape[0])]]
+
+    def get_state(self) -> dict:
+        """Copies of everything that changes while the layer runs (a checkpoint)."""
+        st = {key: getattr(self, key).copy() for key in ACTUATOR_STATE}
+        st.update(k=self.k, n_ev=self.n_ev,
+                  specs=[(f.actuator, f.mode, f.value, f.start_time, f.duration, f.source)
+                         for f in self.specs])
+        return st
+
+    def set_state(self, st: dict) -> None:
+        """Restore a :meth:`get_state` checkpoint (the event tables may have grown)."""
+        for key in ACTUATOR_STATE:
+            setattr(self, key, np.array(st[key], dtype=getattr(self, key).dtype))
+        self._bundle = None
+        self.k = int(st['k'])
+        self.n_ev = int(st['n_ev'])
+        self.specs = [FailureSpec(*f) for f in st['specs']]
 
     def pattern_after(self, actuator: int, mode: int, value: float):
         """(modes, eff) once the current, the pending and one more failure are all applied.
@@ -227,3 +262,21 @@ class ActuatorLayer:
         modes[actuator] = mode
         eff[actuator] = value if mode == LOSS_OF_EFFECTIVENESS else 1.0
         return modes, eff
+
+
+def build_actuator_layer(scn) -> ActuatorLayer:
+    """The actuator layer of any scenario at step 0, its failure schedule loaded.
+
+    Reads the attributes every scenario has: ``actuator_names``, ``groups``,
+    ``lower``, ``upper``, ``dt_ns`` and ``failures`` (FailureSpecs).
+    """
+    act = ActuatorLayer(scn.actuator_names, scn.groups, scn.lower, scn.upper, scn.dt_ns)
+    for f in scn.failures:
+        act.schedule(FailureSpec(f.actuator, f.mode, f.value, f.start_time, f.duration,
+                                 f.source))
+    return act
+
+
+#: the actuator layer's per-step state (get_state / set_state, checkpoints)
+ACTUATOR_STATE = ('mode', 'ubar', 'eff', 'since_k', 'owner', 'last_u', 'ev_k', 'ev_end',
+                  'ev_act', 'ev_mode', 'ev_val', 'ev_state')

@@ -4,7 +4,7 @@ Scenario files give delays, disturbances and references as expressions in
 ``t`` built from the standard forms control engineers use::
 
     4 + 0.5*sin(t)            constant + sinusoid
-    0.4*sin(0.1*t) + 0.3      disturbance of Kamali 2017, Section 6
+    0.4*sin(0.1*t) + 0.3      a slowly varying disturbance
     2*step(t - 5)             a step of height 2 at t = 5 s (step(x) = 1 for x >= 0)
     1 - exp(-t/2)             first-order rise
     cos(2*pi*0.5*t + 0.3)     sinusoid with phase

@@ -26,10 +26,16 @@ else:
 
     # numba keys a cached kernel on its own file only: a cached caller keeps stale copies
     # of kernels it calls from other modules. One cache directory per content hash of
-    # all kernel sources makes any edit start a fresh cache.
+    # all kernel sources (ftc_ros/core, every registered system's package, built-in or
+    # outside) makes any edit start a fresh cache.
     if not os.environ.get('FTC_ROS_NUMBA_SHARED_CACHE'):
+        from ..systems import source_roots
         _h = hashlib.sha256()
-        for _f in sorted(Path(__file__).resolve().parent.glob('*.py')):
+        _files = sorted(Path(__file__).resolve().parent.glob('*.py'))
+        for _root in source_roots():
+            _files.extend(sorted(_root.rglob('*.py')) if _root.is_dir() else [_root])
+        for _f in _files:
+            _h.update(str(_f.name).encode())
             _h.update(_f.read_bytes())
         _base = os.environ.get('NUMBA_CACHE_DIR') or str(
             Path(os.environ.get('XDG_CACHE_HOME', Path.home() / '.cache')) / 'ftc_ros' / 'numba')

@@ -37,7 +37,7 @@ class RunResult:
     """Time series of one run. Shapes: K steps, n states, M outputs, N actuators."""
 
     scenario: str                       # scenario name
-    system: str                         # 'kamali' or 'cooperating_arms'
+    system: str                         # the registered system's name (scenario.system)
     controller: str                     # adaptive, frozen, fixed, computed_torque
     dt: float
     t: np.ndarray                       # (K,)
@@ -57,7 +57,7 @@ class RunResult:
     status: str = STATUS_OK
     message: str = ''
     mode: str = 'offline'               # offline, lockstep, realtime, replay
-    #: extra series by name, each (K, ...) (e.g. object velocity error for manipulators)
+    #: extra series by name, each (K, ...) (a system's own, e.g. a velocity error)
     extra: Dict[str, np.ndarray] = field(default_factory=dict)
     #: realtime-only timing data: 'latency_s' (array), 'missed' (bool array), watchdog events...
     timing: Optional[Dict[str, object]] = None

@@ -15,27 +15,27 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from ftc_msgs.msg import ActuatorCommand, ControllerStatus, PlantState, ReferenceState
 from rclpy.node import Node
 
-from ..core.roles import make_roles, warm_up
+from ..systems import system_of
 from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters)
 
 
 class AdaptiveController(Node):
-    """Controller node (Kamali 2017 eq. (37)/(43), or the manipulators' law (13)-(16))."""
+    """Controller node: the system's adaptive law (or a baseline, ``controller.kind``)."""
 
     def __init__(self):
         super().__init__('adaptive_controller')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
-        warm_up(self.scn)
+        system = system_of(self.scn)
+        system.warm_up(self.scn, ('controller',))
         self.mode = self.g['graph.mode']
-        plant, act, ref, self.ctrl = make_roles(self.scn)
-        self.names = list(act.names)
+        self.ctrl = system.controller(self.scn)
+        self.names = list(self.scn.actuator_names)
         self.N = len(self.names)
-        x, y, y_dot = plant.state()
-        self.sizes = (x.shape[0], y.shape[0], y_dot.shape[0])
-        r, ym, ymd, ymdd = ref.step()
-        self.ref_sizes = (r.shape[0], ym.shape[0], ymd.shape[0], ymdd.shape[0])
+        size = system.signal_sizes(self.scn)
+        self.sizes = (size['x'], size['y'], size['y_dot'])
+        self.ref_sizes = (size['r'], size['y_m'], size['y_m_dot'], size['y_m_ddot'])
         qos = control_qos(self.mode)
         self.pub = self.create_publisher(ActuatorCommand, 'actuators/command', qos)
         self.status_pub = self.create_publisher(ControllerStatus, 'controller/status', qos)

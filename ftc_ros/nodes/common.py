@@ -1,8 +1,9 @@
 """What every ftc_ros node shares: parameters from the scenario schema, QoS, start-up, shutdown.
 
 Nodes are thin adapters: they read the scenario from their parameters (the
-same schema and validation as the offline engine), build the role object of
-:mod:`ftc_ros.core.roles`, and move arrays between messages and that object.
+same schema and validation as the offline engine, the system's, found in the
+registry :mod:`ftc_ros.systems`), build the one role object they run
+(:class:`ftc_ros.core.system.System`), and move arrays between messages and it.
 """
 from __future__ import annotations
 
@@ -120,16 +121,13 @@ def scenario_from_parameters(node: Node):
     Raises ParamsError/ScenarioError (with the loader's message) before the
     node creates any publisher.
     """
-    from ..scenario import KAMALI_SCHEMA, build_scenario
+    from ..systems import system_named
+    where = f'<parameters of {node.get_fully_qualified_name()}>'
     sys_p = declare_schema(node, {'scenario.system': Field('str', required=False,
-                                                           default='kamali')})
-    system = sys_p.get('scenario.system', 'kamali')
-    if system == 'cooperating_arms':
-        from ..arms_scenario import ARMS_SCHEMA, build_arms_scenario
-        values = declare_schema(node, ARMS_SCHEMA)
-        return build_arms_scenario(values, f'<parameters of {node.get_fully_qualified_name()}>')
-    values = declare_schema(node, KAMALI_SCHEMA)
-    return build_scenario(values, f'<parameters of {node.get_fully_qualified_name()}>')
+                                                           default=None)})
+    system = system_named(sys_p.get('scenario.system'), f'{where}: scenario.system')
+    values = declare_schema(node, system.schema)
+    return system.build_scenario(values, where)
 
 
 def graph_parameters(node: Node) -> Dict[str, object]:
@@ -330,6 +328,7 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
     before the node has created its publishers (the factory raises first).
     """
     from ..scenario import ScenarioError
+    from ..systems import UnknownSystem
     args = sys.argv if argv is None else argv
     if any(a in ('-h', '--help') for a in args[1:]) and '--ros-args' not in args:
         print(factory.__doc__ or 'ftc_ros node')
@@ -348,7 +347,7 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
     try:
         try:
             node = factory()
-        except (ParamsError, ScenarioError) as exc:
+        except (ParamsError, ScenarioError, UnknownSystem) as exc:
             rclpy.logging.get_logger('ftc_ros').fatal(f'bad parameters: {exc}')
             return_code = 2
             raise _StartupFailed() from exc

@@ -5,8 +5,8 @@ change on failures/events and the current failure set on failures/state
 (transient local). Failures come from the scenario's schedule and from the
 services ``~/inject``, ``~/clear`` and ``~/list``. A request that names an
 unknown actuator or mode, a non-finite value, a loss-of-effectiveness factor
-outside (0, 1), or a failure set the controller cannot face (A1, A2, A4, A6
-for Kamali; pruned patterns for the manipulators) is refused unless ``force``:
+outside (0, 1), or a failure set the controller cannot face (the system's
+pattern checker: its paper's assumptions) is refused unless ``force``:
 nothing changes and no event is recorded.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ from rclpy.node import Node
 from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE_EXPIRED,
                               SOURCE_NAMES,
                               SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
-from ..core.roles import make_roles, warm_up, pattern_checker
+from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, latched_qos, run_node,
                      scenario_from_parameters, stamp_from_ns, wall)
@@ -38,10 +38,11 @@ class FailureInjector(Node):
         super().__init__('failure_injector')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
-        warm_up(self.scn)
+        system = system_of(self.scn)
+        system.warm_up(self.scn, ('actuators',))
         self.mode = self.g['graph.mode']
-        _, self.layer, _, _ = make_roles(self.scn)
-        self.check = pattern_checker(self.scn)
+        self.layer = system.actuators(self.scn)
+        self.check = system.pattern_checker(self.scn)
         self.N = self.layer.N
         self.dt_ns = self.scn.dt_ns
         qos = control_qos(self.mode)

@@ -17,27 +17,19 @@ from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from ..core.plant import STATUS_OK
-from ..core.roles import make_roles, warm_up
+from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
+from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
 
 
-def object_pose(y, stamp):
-    """geometry_msgs/PoseStamped of a planar pose (x, y, phi) in frame 'world'."""
-    import math
-
-    from geometry_msgs.msg import PoseStamped
-    p = PoseStamped()
-    p.header.stamp = stamp
-    p.header.frame_id = 'world'
-    p.pose.position.x = float(y[0])
-    p.pose.position.y = float(y[1])
-    p.pose.orientation.z = math.sin(0.5 * float(y[2]))
-    p.pose.orientation.w = math.cos(0.5 * float(y[2]))
-    return p
+def message_class(msgtype: str):
+    """The message class of ``'pkg/msg/Name'``."""
+    import importlib
+    pkg, _, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
 
 
 class PlantSim(Node):
@@ -47,11 +39,12 @@ class PlantSim(Node):
         super().__init__('plant_sim')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
-        warm_up(self.scn)
+        self.system = system_of(self.scn)
+        self.system.warm_up(self.scn, ('plant',))
         self.mode = self.g['graph.mode']
-        self.plant, act, _, _ = make_roles(self.scn)
-        self.N = len(act.names)
-        self.names = list(act.names)
+        self.plant = self.system.plant(self.scn)
+        self.names = list(self.scn.actuator_names)
+        self.N = len(self.names)
         self.dt_ns = self.scn.dt_ns
         self.K = steps_for(self.scn.duration, self.dt_ns)
         qos = control_qos(self.mode)
@@ -59,14 +52,9 @@ class PlantSim(Node):
         self.clock_pub = self.create_publisher(Clock, '/clock', 10)
         self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
         self.diag = Diagnostics(self)
-        self.joint_pub = None
-        self.pose_pub = None
-        if hasattr(self.plant, 'joint_state'):
-            # manipulators: joint states and the object pose, for viewers (RViz, Foxglove)
-            from geometry_msgs.msg import PoseStamped
-            from sensor_msgs.msg import JointState
-            self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
-            self.pose_pub = self.create_publisher(PoseStamped, 'object/pose', 10)
+        # the system's extra topics for viewers (RViz, Foxglove), e.g. joint states
+        self.viewers = [(self.create_publisher(message_class(vt.msgtype), vt.topic, 10), vt.build)
+                        for vt in self.system.viewer_topics(self.scn)]
         self.sub = self.create_subscription(ActuatorCommand, 'actuators/applied', self._applied,
                                             qos)
         self.finished = False
@@ -107,11 +95,8 @@ class PlantSim(Node):
         self.pub_wall[k] = self.last_pub_wall
         if self.mode == 'lockstep' or k % 10 == 0:
             self.clock_pub.publish(Clock(clock=msg.header.stamp))
-        if self.joint_pub is not None:
-            js = self.plant.joint_state()
-            js.header.stamp = msg.header.stamp
-            self.joint_pub.publish(js)
-            self.pose_pub.publish(object_pose(y, msg.header.stamp))
+        for pub, build in self.viewers:
+            pub.publish(build(self.plant, y, msg.header.stamp))
 
     def _finish(self, status: int, text: str) -> None:
         self.status = status
@@ -125,9 +110,8 @@ class PlantSim(Node):
 
     def _advance(self, u: np.ndarray) -> None:
         st = self.plant.step(u)
-        if st != STATUS_OK:
-            self._finish(PlantState.STATUS_DIVERGED, self.plant.status_text(st)
-                         if hasattr(self.plant, 'status_text') else f'plant error {st}')
+        if st != PLANT_OK:
+            self._finish(PlantState.STATUS_DIVERGED, self.plant.status_text(st))
             return
         if self.plant.k >= self.K:
             self._finish(PlantState.STATUS_FINISHED, 'duration reached')

@@ -10,21 +10,22 @@ from __future__ import annotations
 from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
-from ..core.roles import make_roles, warm_up
+from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
                      graph_parameters, run_node, scenario_from_parameters, stamp_from_ns)
 
 
 class ReferenceModelNode(Node):
-    """Reference model node (Kamali 2017 eq. (12); quintic path for the manipulators)."""
+    """Reference model node: the system's reference role (r and y_m with derivatives)."""
 
     def __init__(self):
         super().__init__('reference_model')
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
-        warm_up(self.scn)
+        system = system_of(self.scn)
+        system.warm_up(self.scn, ('reference',))
         self.mode = self.g['graph.mode']
-        _, _, self.ref, _ = make_roles(self.scn)
+        self.ref = system.reference(self.scn)
         qos = control_qos(self.mode)
         self.pub = self.create_publisher(ReferenceState, 'reference/state', qos)
         self.diag = Diagnostics(self)

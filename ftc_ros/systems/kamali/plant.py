@@ -20,10 +20,11 @@ delayed time lies in the already-computed past.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
-from .jit import njit
+from ...core.jit import njit
 
 STATUS_OK = 0
 STATUS_NONFINITE = 1
@@ -91,14 +92,20 @@ def _deriv(x, xd, A, Ad, B, Bf, u, f, out):
         out[i] = acc
 
 
+#: the delay plant's arrays as one kernel argument (state, ring buffers, matrices, bound)
+PlantBundle = namedtuple('PlantBundle', 'x ring_x ring_dx x_hist A Ad B Bf bound')
+
+
 @njit
-def delay_plant_step(k, dt_ns, x, ring_x, ring_dx, x_hist, A, Ad, B, Bf, u, d3, f3, bound):
+def delay_plant_step(k, dt_ns, pb, u, d3, f3):
     """Advance x from t_k to t_k + dt in place (RK4, u held). Returns a STATUS_* code.
 
+    pb: the plant's :data:`PlantBundle` (x, ring buffers, history, matrices, bound).
     d3: (3,) delay at t_k, t_k + dt/2, t_k + dt; f3: (3, n_f) disturbance there.
     The ring buffer holds x_j and x'_j at slot j % capacity; slot k is filled
     here with x_k and its right derivative.
     """
+    x, ring_x, ring_dx, x_hist, A, Ad, B, Bf, bound = pb
     n = x.shape[0]
     cap = ring_x.shape[0]
     dt = dt_ns / 1e9
@@ -177,6 +184,9 @@ class DelayPlant:
         self.bound = float(bound)
         self.k = 0
         self.status = STATUS_OK
+        #: the arrays as one kernel argument (they are changed in place, never replaced)
+        self.bundle = PlantBundle(self.x, self.ring_x, self.ring_dx, self.x_hist, self.A,
+                                  self.Ad, self.B, self.Bf, self.bound)
 
     def output(self) -> np.ndarray:
         """y_k = C x_k."""
@@ -186,8 +196,7 @@ class DelayPlant:
 
     def step(self, u, d3, f3) -> int:
         """Advance one control period with u held; returns the STATUS_* code."""
-        self.status = delay_plant_step(self.k, self.dt_ns, self.x, self.ring_x, self.ring_dx,
-                                       self.x_hist, self.A, self.Ad, self.B, self.Bf,
-                                       np.asarray(u, dtype=float), d3, f3, self.bound)
+        self.status = delay_plant_step(self.k, self.dt_ns, self.bundle,
+                                       np.asarray(u, dtype=float), d3, f3)
         self.k += 1
         return self.status

@@ -52,8 +52,8 @@ from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .actuators import FAILED_MODES, LOSS_OF_EFFECTIVENESS, MODE_NAMES
-from .jit import njit
+from ...core.actuators import FAILED_MODES, LOSS_OF_EFFECTIVENESS, MODE_NAMES
+from ...core.jit import njit
 from .manipulators import STATUS_OK, STATUS_TEXT, ArmsModel, arms_kinematics, inv3, \
     task_regressor
 

@@ -32,25 +32,33 @@ K_3 = 0 (``use_y`` puts y in place of e, no robust term, no adaptation).
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from typing import List, Optional
 
 import numpy as np
 import scipy.linalg
 
-from .jit import njit
+from ...core.jit import njit
 
 ROBUST_NONE, ROBUST_ABS, ROBUST_SIGNED = 0, 1, 2
 ROBUST_NAMES = {'none': ROBUST_NONE, 'abs': ROBUST_ABS, 'signed': ROBUST_SIGNED}
 
 
-@njit
-def kamali_step(k, dt, y, ym, r, zv, zy, phi, gam, theta, offs, integ, sign_d, gamma,
-                gamma_i, robust, boundary, adapt_until, use_y, x2_e, groups, w, vo, v):
-    """One control step of eq. (35)-(37), (43). Writes vo (M) and v (N); advances states.
+#: the controller's arrays and constants as one kernel argument
+CtrlBundle = namedtuple('CtrlBundle', 'zv zy phi gam theta offs integ sign_d gamma gamma_i '
+                                      'robust boundary adapt_until use_y x2_e groups w vo')
 
-    zv, zy: (M, nf) filter states of H_M(s) for v_o and y; theta: flat estimates,
-    row i at offs[i]:offs[i+1]; integ: (M,) integral of |e| (or e); w: work (P+M).
+
+@njit
+def kamali_step(k, dt, y, ym, r, cb, v):
+    """One control step of eq. (35)-(37), (43). Writes cb.vo (M) and v (N); advances states.
+
+    cb is the controller's :data:`CtrlBundle`. zv, zy: (M, nf) filter states of
+    H_M(s) for v_o and y; theta: flat estimates, row i at offs[i]:offs[i+1];
+    integ: (M,) integral of |e| (or e); w: work (P+M).
     """
+    (zv, zy, phi, gam, theta, offs, integ, sign_d, gamma, gamma_i, robust, boundary,
+     adapt_until, use_y, x2_e, groups, w, vo) = cb
     M = y.shape[0]
     nf = zv.shape[1]
     Mr = r.shape[0]
@@ -242,6 +250,7 @@ class KamaliController:
         self.w = np.zeros(self.P + self.M)
         self.vo = np.zeros(self.M)
         self.k = 0
+        self._bundle: Optional[CtrlBundle] = None
 
     @property
     def estimate_names(self) -> List[str]:
@@ -260,15 +269,18 @@ class KamaliController:
             row = np.concatenate([Ke[i], K1[i], K2[i], Kr[i], [0.0]])
             self.theta[o:o + self.P] = row
 
+    @property
+    def bundle(self) -> CtrlBundle:
+        """The arrays and constants as one kernel argument (built at the first step)."""
+        if self._bundle is None:
+            self._bundle = CtrlBundle(*(getattr(self, f) for f in CtrlBundle._fields))
+        return self._bundle
+
     def step(self, y, ym, r, v: Optional[np.ndarray] = None) -> np.ndarray:
         """Per-step function: command v_k (N) from y_k, y_m,k, r_k; advances the states."""
         if v is None:
             v = np.empty(self.groups.shape[0])
         kamali_step(self.k, self.dt, np.asarray(y, dtype=float), np.asarray(ym, dtype=float),
-                    np.asarray(r, dtype=float), self.zv, self.zy, self.phi, self.gam,
-                    self.theta, self.offs, self.integ, self.sign_d, self.gamma, self.gamma_i,
-                    self.robust, self.boundary, self.adapt_until, self.use_y, self.x2_e,
-                    self.groups, self.w,
-                    self.vo, v)
+                    np.asarray(r, dtype=float), self.bundle, v)
         self.k += 1
         return v

@@ -18,9 +18,9 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
-from .core.actuators import FailureSpec
-from .params import Field, ParamsError, validate
-from .scenario import FAILURE_SCHEMA, ScenarioError, load_with, parse_failures
+from ...core.actuators import FailureSpec
+from ...params import Field, ParamsError, validate
+from ...scenario import FAILURE_SCHEMA, ScenarioError, common_schema, load_with, parse_failures
 
 BIG = 1.0e9
 N_C = 3
@@ -34,13 +34,7 @@ def _mn(p):
 
 
 ARMS_SCHEMA: Dict[str, Field] = {
-    'scenario.name': Field('str', doc='scenario name used in reports'),
-    'scenario.system': Field('str', choices=['cooperating_arms'],
-                             doc='which plant/controller family'),
-    'scenario.description': Field('str', required=False, default='', doc='free text'),
-    'scenario.dt': Field('float', min=1e-6, max=1.0, doc='control period in s'),
-    'scenario.duration': Field('float', min=0.0, min_exclusive=True, max=1e6,
-                               doc='run length in s'),
+    **common_schema('cooperating_arms'),
     'arms.count': Field('int', min=1, max=8, doc='number of arms m'),
     'arms.joints': Field('int', choices=[3],
                          doc='revolute joints per arm n (3: J_i square for the pose x, y, phi)'),
@@ -184,6 +178,8 @@ class ArmsScenario:
     text: str = ''
 
     system = 'cooperating_arms'
+    state_names = ['x', 'y', 'phi', 'x_dot', 'y_dot', 'phi_dot']
+    output_names = ['x', 'y', 'phi']
 
     @property
     def N(self) -> int:
@@ -215,7 +211,7 @@ def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
     p = validate(dict(p), ARMS_SCHEMA, file)
     m, n = p['arms.count'], p['arms.joints']
     N = m * n
-    from .core.timebase import dt_to_ns
+    from ...core.timebase import dt_to_ns
     try:
         dt_ns = dt_to_ns(p['scenario.dt'])
     except ValueError as exc:

@@ -23,25 +23,27 @@ order), 'reference_velocity': x_cd'}.
 """
 from __future__ import annotations
 
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import List, Optional
 
 import numpy as np
 
-from .actuators import (FAILED_MODES, LOSS_OF_EFFECTIVENESS, LOCK_IN_PLACE, STUCK, HARD_OVER,
-                        ActuatorLayer, FailureSpec, actuator_step)
-from .arms_controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
+from ...core.actuators import (FAILED_MODES, HARD_OVER, LOCK_IN_PLACE, LOSS_OF_EFFECTIVENESS,
+                               STUCK, ActuatorLayer, actuator_step, build_actuator_layer)
+from ...core.blocks import drive_blocks, failure_records, log_actuation
+from ...core.system import StateArrays
+from .controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
                               arms_adaptive_step, arms_computed_torque_step,
                               arms_estimate_norms, build_pattern_set, failure_label,
                               path_jacobians)
-from .assumptions import reachable_patterns
-from .engine import drive_blocks, failure_records, log_actuation
-from .jit import njit
+from ...core.jit import njit
+from ...core.patterns import reachable_patterns
 from .manipulators import (GEO_BANGLE, STATUS_OK, STATUS_TEXT, ArmsModel, ArmsPlant, arm_ik,
                            arm_jacobian, arms_joint_states, arms_plant_step, grasp_pose, inv3)
-from .result import STATUS_DIVERGED, RunResult
-from .result import STATUS_OK as RESULT_OK
-from .timebase import steps_for
+from ...core.result import STATUS_DIVERGED, RunResult
+from ...core.result import STATUS_OK as RESULT_OK
+from ...core.timebase import steps_for
 
 
 # --------------------------------------------------------------------------- reference model
@@ -101,18 +103,32 @@ class QuinticReference:
 
 # --------------------------------------------------------------------------- the loop
 
+#: the quintic reference's constants as one kernel argument
+ArmsRefBundle = namedtuple('ArmsRefBundle', 'start goal t0 T')
+#: the true model (geometry, lumped parameters) as one kernel argument
+ArmsModelBundle = namedtuple('ArmsModelBundle', 'geo lengths gravity theta sing_tol')
+#: the task-space law's gains and estimates as one kernel argument
+ArmsCtrlBundle = namedtuple('ArmsCtrlBundle', 'lam k0 live theta rho kh g_theta g_rho g_k '
+                                              'adapt')
+#: the offline logs, (K, .) each, as one kernel argument
+ArmsLogs = namedtuple('ArmsLogs', 'x ym ymd v u est q dq')
+
+
 @njit
-def arms_run_block(k0, count, dt_ns, kind, ref_start, ref_goal, ref_t0, ref_T,
-                   x, geo, lengths, gravity, theta_true, sing_tol, bound,
-                   lam, k0_gain, live, theta, rho, kh, g_theta, g_rho, g_k, adapting,
-                   lower, upper, mode, ubar, eff, since_k, owner, last_u,
-                   ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired,
-                   log_x, log_ym, log_ymd, log_v, log_u, log_est, log_q, log_dq,
-                   fired_log, n_fired_log):
+def arms_run_block(k0, count, dt_ns, kind, rb, mb, x, bound, cb, ab, n_ev, logs, fired_log,
+                   n_fired_log):
     """Run steps k0 .. k0+count-1 of the closed loop; returns (steps done, status, #fired).
 
-    Logs are indexed by k - k0; fired_log rows: (k, event code).
+    rb, mb, cb, ab: the reference, model, controller and actuator bundles
+    (:data:`ArmsRefBundle`, :data:`ArmsModelBundle`, :data:`ArmsCtrlBundle`,
+    :data:`ftc_ros.core.actuators.ActBundle`); ``n_ev`` live events.
+    Logs (:data:`ArmsLogs`) are indexed by k - k0; fired_log rows: (k, event code).
     """
+    ref_start, ref_goal, ref_t0, ref_T = rb
+    geo, lengths, gravity, theta_true, sing_tol = mb
+    lam, k0_gain, live, theta, rho, kh, g_theta, g_rho, g_k, adapting = cb
+    log_x, log_ym, log_ymd, log_v, log_u, log_est, log_q, log_dq = logs
+    fired = ab.fired
     dt = dt_ns / 1e9
     m = lengths.shape[0]
     n = lengths.shape[1]
@@ -144,8 +160,7 @@ def arms_run_block(k0, count, dt_ns, kind, ref_start, ref_goal, ref_t0, ref_T,
         else:
             st = arms_computed_torque_step(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol,
                                            lam, k0_gain, theta_true, v)
-        nf = actuator_step(k, v, lower, upper, mode, ubar, eff, since_k, owner, last_u,
-                           ev_k, ev_end, ev_act, ev_mode, ev_val, ev_state, n_ev, fired, u)
+        nf = actuator_step(k, v, ab, n_ev, u)
         nfl = log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u)
         if kind == 0:
             arms_estimate_norms(theta, rho, kh, log_est[s])
@@ -160,7 +175,7 @@ def arms_run_block(k0, count, dt_ns, kind, ref_start, ref_goal, ref_t0, ref_T,
 # --------------------------------------------------------------------------- building
 
 @dataclass
-class ArmsSystem:
+class ArmsParts:
     """The four roles of one cooperating-arms scenario, each with its own state."""
 
     scenario: object
@@ -213,21 +228,18 @@ def make_arms_controller(scn, model: ArmsModel, patterns: PatternSet,
 
 
 def build_arms_system(scn, kind: Optional[str] = None,
-                      patterns: Optional[PatternSet] = None) -> ArmsSystem:
+                      patterns: Optional[PatternSet] = None) -> ArmsParts:
     """Fresh role objects for a scenario at step 0."""
     model = build_model(scn)
     patterns = patterns or build_patterns(scn, model)
     plant = ArmsPlant(model, scn.x0, scn.dt_ns, scn.bound)
-    act = ActuatorLayer(scn.actuator_names, scn.groups, scn.lower, scn.upper, scn.dt_ns)
-    for f in scn.failures:
-        act.schedule(FailureSpec(f.actuator, f.mode, f.value, f.start_time, f.duration,
-                                 f.source))
+    act = build_actuator_layer(scn)
     ctrl = make_arms_controller(scn, model, patterns, kind)
-    return ArmsSystem(scn, model, plant, act, make_reference(scn), ctrl, patterns)
+    return ArmsParts(scn, model, plant, act, make_reference(scn), ctrl, patterns)
 
 
 def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = None,
-                system: Optional[ArmsSystem] = None) -> RunResult:
+                system: Optional[ArmsParts] = None) -> RunResult:
     """Run an arms scenario offline (deterministic, compiled); returns the time series."""
     sysm = system or build_arms_system(scn, kind)
     ctrl, act, pl, ref, md = (sysm.controller, sysm.actuators, sysm.plant, sysm.reference,
@@ -242,17 +254,16 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
                 q=np.empty((K, N)), dq=np.empty((K, N)))
     fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
 
+    rb = ArmsRefBundle(ref.start, ref.goal, ref.t0, ref.T)
+    mb = ArmsModelBundle(md.geo, md.lengths, md.gravity, md.theta, md.sing_tol)
+    cb = ArmsCtrlBundle(ctrl.lam, ctrl.k0, ctrl.live, ctrl.theta, ctrl.rho, ctrl.kh,
+                        ctrl.g_theta, ctrl.g_rho, ctrl.g_k, ctrl.adapt)
+
     def block(k, cnt, sl, nfl):
-        return arms_run_block(
-            k, cnt, scn.dt_ns, ctrl.kind_id, ref.start, ref.goal, ref.t0, ref.T,
-            pl.x, md.geo, md.lengths, md.gravity, md.theta, md.sing_tol, pl.bound,
-            ctrl.lam, ctrl.k0, ctrl.live, ctrl.theta, ctrl.rho, ctrl.kh, ctrl.g_theta,
-            ctrl.g_rho, ctrl.g_k, ctrl.adapt,
-            act.lower, act.upper, act.mode, act.ubar, act.eff, act.since_k, act.owner,
-            act.last_u, act.ev_k, act.ev_end, act.ev_act, act.ev_mode, act.ev_val,
-            act.ev_state, act.n_ev, act.fired,
-            logs['x'][sl], logs['ym'][sl], logs['ymd'][sl], logs['v'][sl], logs['u'][sl],
-            logs['est'][sl], logs['q'][sl], logs['dq'][sl], fired_log, nfl)
+        return arms_run_block(k, cnt, scn.dt_ns, ctrl.kind_id, rb, mb, pl.x, pl.bound, cb,
+                              act.bundle, act.n_ev,
+                              ArmsLogs(*(logs[f][sl] for f in ArmsLogs._fields)), fired_log,
+                              nfl)
     k, status, nfl = drive_blocks(K, block, logs)
     # keep the role objects' step counters in step with the compiled loop
     pl.k = ctrl.k = act.k = k
@@ -260,7 +271,7 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
     t = (np.arange(k, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
     y = logs['x'][:, 0:3].copy()
     res = RunResult(
-        scenario=scn.name, system='cooperating_arms', controller=kind, dt=scn.dt, t=t,
+        scenario=scn.name, system=scn.system, controller=kind, dt=scn.dt, t=t,
         x=logs['x'], y=y, r=np.tile(ref.goal, (k, 1)), y_m=logs['ym'], e=y - logs['ym'],
         v=logs['v'], u=logs['u'], estimate_norms=logs['est'],
         estimate_names=ctrl.estimate_names if P else [],
@@ -281,14 +292,18 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
 
 # --------------------------------------------------------------------------- node roles
 
-class ArmsPlantRole:
+class ArmsPlantRole(StateArrays):
     """plant_sim: x_k = (x_c, x_c'), y_k = x_c, y_k' = x_c'; integrate one period (RK4)."""
 
+    inputs = ('u',)
+    outputs = ('x', 'y', 'y_dot')
     state_names = ['x', 'y', 'phi', 'x_dot', 'y_dot', 'phi_dot']
+    STATE = ('p.x', 'p.q', 'p.dq')
+    SCALARS = ('p.k', 'p.status')
 
-    def __init__(self, sysm: ArmsSystem):
-        self.p = sysm.plant
-        self.names = list(sysm.actuators.names)
+    def __init__(self, scn):
+        self.p = ArmsPlant(build_model(scn), scn.x0, scn.dt_ns, scn.bound)
+        self.names = list(scn.actuator_names)
 
     @property
     def k(self) -> int:
@@ -313,22 +328,17 @@ class ArmsPlantRole:
         q, dq = self.p.joint_states()
         return self.names, q, dq
 
-    def joint_state(self):
-        """sensor_msgs/JointState of the current step (header left to the caller)."""
-        from sensor_msgs.msg import JointState  # only the node calls this
-        names, q, dq = self.joint_states()
-        msg = JointState()
-        msg.name = list(names)
-        msg.position = [float(a) for a in q]
-        msg.velocity = [float(a) for a in dq]
-        return msg
 
 
-class ArmsReferenceRole:
+class ArmsReferenceRole(StateArrays):
     """reference_model: r_k (goal pose), x_cd, x_cd', x_cd'' of the quintic move."""
 
-    def __init__(self, sysm: ArmsSystem):
-        self.m = sysm.reference
+    inputs = ()
+    outputs = ('r', 'y_m', 'y_m_dot', 'y_m_ddot')
+    SCALARS = ('k',)
+
+    def __init__(self, scn):
+        self.m = make_reference(scn)
         self.k = 0
 
     def step(self):
@@ -338,11 +348,17 @@ class ArmsReferenceRole:
         return self.m.goal.copy(), ym, ymd, ymdd
 
 
-class ArmsControllerRole:
+class ArmsControllerRole(StateArrays):
     """adaptive_controller: joint torques v_k from the object state and the reference."""
 
-    def __init__(self, sysm: ArmsSystem):
-        self.c = sysm.controller
+    inputs = ('x', 'y', 'y_dot', 'r', 'y_m', 'y_m_dot', 'y_m_ddot')
+    outputs = ('v', 'e')
+    STATE = ('c.theta', 'c.rho', 'c.kh')
+    SCALARS = ('c.k', 'c.adapt')
+
+    def __init__(self, scn, kind: Optional[str] = None):
+        model = build_model(scn)
+        self.c = make_arms_controller(scn, model, build_patterns(scn, model), kind)
         self.kind = self.c.kind
         adaptive = self.c.kind_id == KIND_ADAPTIVE
         self.estimate_names = self.c.estimate_names if adaptive else []
@@ -377,13 +393,6 @@ class ArmsControllerRole:
     def pattern_allowed(self, modes):
         """(allowed, message) for a failure set."""
         return self.c.pattern_allowed(modes)
-
-
-def make_roles(scn, kind: Optional[str] = None):
-    """(plant, actuators, reference, controller) roles of an arms scenario at step 0."""
-    sysm = build_arms_system(scn, kind)
-    return (ArmsPlantRole(sysm), sysm.actuators, ArmsReferenceRole(sysm),
-            ArmsControllerRole(sysm))
 
 
 def pattern_checker(scn, patterns: Optional[PatternSet] = None):
@@ -560,6 +569,6 @@ def _nominal_torques(model: ArmsModel, scn, Es, t):
 
 
 __all__ = ['ArmsCheckReport', 'ArmsControllerRole', 'ArmsPlantRole', 'ArmsReferenceRole',
-           'ArmsSystem', 'QuinticReference', 'arms_run_block', 'build_arms_system', 'build_model',
+           'ArmsParts', 'QuinticReference', 'arms_run_block', 'build_arms_system', 'build_model',
            'build_patterns', 'check_arms_scenario', 'make_arms_controller', 'make_reference',
-           'make_roles', 'pattern_checker', 'quintic_step', 'run_offline']
+           'pattern_checker', 'quintic_step', 'run_offline']

@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from .jit import njit
+from ...core.jit import njit
 
 NC = 3  # task-space dimension (x, y, phi)
 

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
-from typing import List, Optional, Sequence, Tuple
+from typing import List, Optional, Tuple
 
 import numpy as np
 import scipy.linalg
 
-from .actuators import FAILED_MODES, LOSS_OF_EFFECTIVENESS, MODE_NAMES
+from ...core.patterns import failed_mask, pattern_label, reachable_patterns
 
 
 @dataclass
@@ -126,46 +126,7 @@ def check_pattern(A, B, C, groups, nu0, sign_d, failed, eff=None, label='') -> P
     return res
 
 
-def failed_mask(modes: Sequence[int]) -> np.ndarray:
-    """True for actuators in a mode with sigma = 1 (no longer following the command)."""
-    return np.array([m in FAILED_MODES for m in modes], dtype=bool)
 
-
-def pattern_label(names, modes, eff=None) -> str:
-    """Readable label: 'no failure' or 'u12 stuck, u21 loe 0.5'."""
-    parts = []
-    for j, m in enumerate(modes):
-        if m == 0:
-            continue
-        txt = f'{names[j]} {MODE_NAMES[m]}'
-        if m == LOSS_OF_EFFECTIVENESS and eff is not None:
-            txt += f' {eff[j]:g}'
-        parts.append(txt)
-    return ', '.join(parts) if parts else 'no failure'
-
-
-def reachable_patterns(scn) -> List[Tuple[np.ndarray, np.ndarray]]:
-    """(modes, eff) of every failure set the scenario's schedule goes through."""
-    from .timebase import first_step_at_or_after
-    events = []
-    for f in scn.failures:
-        k0 = first_step_at_or_after(f.start_time, scn.dt_ns)
-        events.append((k0, 1, f))
-        if f.duration > 0:
-            events.append((first_step_at_or_after(f.start_time + f.duration, scn.dt_ns), 0, f))
-    events.sort(key=lambda e: (e[0], e[1]))
-    modes = np.zeros(scn.N, dtype=int)
-    eff = np.ones(scn.N)
-    out = [(modes.copy(), eff.copy())]
-    for _, on, f in events:
-        if on:
-            modes[f.actuator] = f.mode
-            eff[f.actuator] = f.value if f.mode == LOSS_OF_EFFECTIVENESS else 1.0
-        else:
-            modes[f.actuator] = 0
-            eff[f.actuator] = 1.0
-        out.append((modes.copy(), eff.copy()))
-    return out
 
 
 def admissible_stuck_patterns(N, groups, M):
@@ -223,7 +184,7 @@ def check_scenario(scn) -> CheckReport:
                        f'below the observability index {obs}')
     else:
         notes.append(f'ok    A3: nu0 = {scn.nu0} >= observability index {obs}')
-    from .timebase import steps_for
+    from ...core.timebase import steps_for
     K = steps_for(scn.duration, scn.dt_ns)
     t = (np.arange(0, 2 * K + 1, dtype=np.int64) * scn.dt_ns) / 2e9
     d = scn.delay(t)

@@ -1,8 +1,9 @@
-"""The four roles of a scenario as objects with one per-step method each.
+"""The Kamali 2017 roles as objects with one per-step method each.
 
 The ROS nodes hold one role each and call its ``step``; :func:`engine.run_block`
 calls the same kernels in the same order. Inputs and outputs are float64
 arrays, which travel through the node graph unchanged (CDR keeps every bit).
+Named inputs and outputs: :mod:`ftc_ros.core.system`.
 """
 from __future__ import annotations
 
@@ -10,19 +11,27 @@ from typing import Tuple
 
 import numpy as np
 
-from .actuators import ActuatorLayer
-from .engine import build_system, theta_norms
-from .plant import linear_output
+from ...core.signals import SignalTable
+from ...core.system import StateArrays
+from .engine import make_controller, make_plant, theta_norms
+from .plant import STATUS_TEXT, linear_output
+from .reference import ReferenceModel
 
 
-class KamaliPlantRole:
-    """plant_sim: x_k, y_k; integrate one period with u_k held."""
+class KamaliPlantRole(StateArrays):
+    """plant_sim: x_k, y_k; integrate one period with u_k held (eq. (1), (5))."""
 
-    def __init__(self, sysm):
-        self.p = sysm.plant
-        self.dtab = sysm.delay_table
-        self.ftab = sysm.disturbance_table
-        self.state_names = [f'x{i + 1}' for i in range(self.p.n)]
+    inputs = ('u',)
+    outputs = ('x', 'y', 'y_dot')
+    STATE = ('p.x', 'p.ring_x', 'p.ring_dx')
+    SCALARS = ('p.k', 'p.status')
+
+    def __init__(self, scn):
+        from .engine import delay_vector, disturbance_vector
+        self.p = make_plant(scn)
+        self.dtab = SignalTable(delay_vector(scn), scn.dt_ns)
+        self.ftab = SignalTable(disturbance_vector(scn), scn.dt_ns)
+        self.state_names = scn.state_names
 
     @property
     def k(self) -> int:
@@ -31,7 +40,6 @@ class KamaliPlantRole:
 
     def status_text(self, code: int) -> str:
         """Why the plant stopped, for a STATUS_* code."""
-        from .plant import STATUS_TEXT
         return STATUS_TEXT.get(code, f'plant error {code}')
 
     def state(self) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,12 +55,17 @@ class KamaliPlantRole:
                            self.ftab.stages(k))
 
 
-class KamaliReferenceRole:
+class KamaliReferenceRole(StateArrays):
     """reference_model: r_k and y_m,k (W_m(s) of eq. (12))."""
 
-    def __init__(self, sysm):
-        self.m = sysm.reference
-        self.rtab = sysm.reference_table
+    inputs = ()
+    outputs = ('r', 'y_m', 'y_m_dot', 'y_m_ddot')
+    STATE = ('m.ym',)
+    SCALARS = ('k',)
+
+    def __init__(self, scn):
+        self.m = ReferenceModel(scn.a_m, scn.y_m0, scn.dt_ns)
+        self.rtab = SignalTable(scn.reference, scn.dt_ns)
         self.k = 0
 
     def step(self):
@@ -63,11 +76,16 @@ class KamaliReferenceRole:
         return r, ym, ymd, np.empty(0)
 
 
-class KamaliControllerRole:
+class KamaliControllerRole(StateArrays):
     """adaptive_controller: v_k from (y_k, y_m,k, r_k) (eq. (35)-(37), (43))."""
 
-    def __init__(self, sysm):
-        self.c = sysm.controller
+    inputs = ('x', 'y', 'y_dot', 'r', 'y_m', 'y_m_dot', 'y_m_ddot')
+    outputs = ('v', 'e')
+    STATE = ('c.zv', 'c.zy', 'c.theta', 'c.integ', 'c.w', 'c.vo')
+    SCALARS = ('c.k',)
+
+    def __init__(self, scn, kind=None):
+        self.c, _ = make_controller(scn, kind)
         self.kind = self.c.kind
         self.estimate_names = self.c.estimate_names
         self._norms = np.empty(self.c.offs.shape[0])
@@ -97,38 +115,3 @@ class KamaliControllerRole:
     def adapting(self) -> bool:
         """True while the estimates still adapt."""
         return self.c.k < self.c.adapt_until
-
-
-def make_roles(scn, kind=None):
-    """(plant, actuators, reference, controller) roles of a scenario at step 0."""
-    if getattr(scn, 'system', 'kamali') == 'cooperating_arms':
-        from .arms_engine import make_roles as arms_roles
-        return arms_roles(scn, kind)
-    sysm = build_system(scn, kind)
-    act: ActuatorLayer = sysm.actuators
-    return (KamaliPlantRole(sysm), act, KamaliReferenceRole(sysm), KamaliControllerRole(sysm))
-
-
-def pattern_checker(scn):
-    """Return a callable(modes, eff) -> (ok, message) for failure sets the injector gets."""
-    if getattr(scn, 'system', 'kamali') == 'cooperating_arms':
-        from .arms_engine import pattern_checker as arms_checker
-        return arms_checker(scn)
-    from .assumptions import kamali_pattern_check
-    return lambda modes, eff: kamali_pattern_check(scn, modes, eff)
-
-
-def warm_up(scn, kind=None) -> None:
-    """Run one closed-loop step on throw-away roles, compiling every kernel.
-
-    Compiled, or loaded from numba's cache, before a node starts: a realtime loop
-    must not wait for the JIT.
-    """
-    plant, act, ref, ctrl = make_roles(scn, kind)
-    x, y, y_dot = plant.state()
-    r, ym, ymd, ymdd = ref.step()
-    v, _ = ctrl.step(np.array(x), np.array(y), np.array(y_dot), np.array(r), np.array(ym),
-                     np.array(ymd), np.array(ymdd))
-    ctrl.estimate_norms()
-    u = act.step(np.array(v))
-    plant.step(np.array(u))

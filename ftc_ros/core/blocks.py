@@ -1,0 +1,79 @@
+"""What every system's offline engine shares: the block driver and the actuation log.
+
+An offline engine runs its closed loop in a compiled block kernel (BLOCK steps a
+call); :func:`drive_blocks` calls it over the run, :func:`log_actuation` logs
+the actuator layer's fired events, v and u from inside it, and
+:func:`failure_records` turns the fired log into :class:`FailureRecord` rows.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, List
+
+import numpy as np
+
+from .actuators import MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES, ActuatorLayer
+from .jit import njit
+from .result import FailureRecord
+from .signals import BLOCK
+
+
+@njit
+def log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u):
+    """Log one step of a block loop after actuator_step (every offline engine).
+
+    Its nf fired events go to fired_log as (k, code) rows while room is left; v and
+    u go to row s of log_v and log_u. Returns the new row count of fired_log.
+    """
+    for q in range(min(nf, fired.shape[0])):
+        if nfl < fired_log.shape[0]:
+            fired_log[nfl, 0] = k
+            fired_log[nfl, 1] = fired[q]
+            nfl += 1
+    for j in range(v.shape[0]):
+        log_v[s, j] = v[j]
+        log_u[s, j] = u[j]
+    return nfl
+
+
+
+def drive_blocks(K: int, block: Callable, logs: Dict[str, np.ndarray]):
+    """Run a compiled block kernel over K steps, BLOCK steps per call (every system).
+
+    ``block(k, count, log_slice, nfl) -> (done, status, nfl)`` runs steps k .. k+count-1
+    into the preallocated logs; nfl counts the fired-event rows. Stops at the first
+    nonzero plant status, trims the logs to the steps done; returns (steps, status, nfl).
+    """
+    k = 0
+    status = 0
+    nfl = 0
+    while k < K:
+        cnt = min(BLOCK - (k % BLOCK), K - k)
+        done, status, nfl = block(k, cnt, slice(k, k + cnt), nfl)
+        k += done
+        if status != 0:
+            break
+    for key in logs:
+        logs[key] = logs[key][:k]
+    return k, status, nfl
+
+
+
+def failure_records(act: ActuatorLayer, fired_log, dt_ns: int) -> List[FailureRecord]:
+    """FailureRecords from (k, event code) rows of the actuator layer's fired log."""
+    out = []
+    for k, code in fired_log:
+        k = int(k)
+        code = int(code)
+        e = code if code >= 0 else -code - 1
+        spec = act.specs[e]
+        mode = spec.mode if code >= 0 else 0
+        applied = spec.value
+        if code >= 0 and mode == 2:
+            applied = float('nan')
+        out.append(FailureRecord(
+            t=(k * dt_ns) / 1e9, step=k, actuator=act.names[spec.actuator],
+            index=spec.actuator, mode=MODE_NAMES[mode], value=spec.value,
+            applied_value=applied if code >= 0 else 0.0,
+            source=SOURCE_NAMES[spec.source] if code >= 0 else SOURCE_NAMES[SOURCE_EXPIRED],
+            duration=spec.duration))
+    return out
