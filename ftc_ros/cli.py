@@ -13,6 +13,7 @@
     ftc-ros bag repair BAG
     ftc-ros bag check-controller BAG [--set KEY=VALUE ...] [--scenario FILE] [--controller KIND]
                                      [--atol A] [--rtol R] [--json FILE]
+    ftc-ros systems                 the registered systems
     ftc-ros demo [--out DIR]        the README's main job
 
 ROS arguments (``--ros-args ...``) are removed before parsing.
@@ -23,6 +24,8 @@ import argparse
 import signal
 import sys
 from typing import List, Optional
+
+from .core.codes import MODE_NAMES
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -114,6 +117,19 @@ def cmd_demo(args) -> int:
     return demo(args.out)
 
 
+def cmd_systems(args) -> int:
+    """The registered systems: name, where it comes from, title."""
+    from . import systems
+    for name, value in systems.registered().items():
+        try:
+            title = systems.system_named(name).title
+        except Exception as exc:  # noqa: BLE001 - a broken plug-in is listed, not fatal
+            title = f'cannot be loaded: {type(exc).__name__}: {exc}'
+        origin = 'built-in' if name in systems.BUILTIN else 'plug-in'
+        print(f'{name:20s} {origin:9s} {value:45s} {title}')
+    return EXIT_OK
+
+
 def _graph_cmd(name: str):
     def run(args) -> int:
         from . import service_client
@@ -154,8 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser('inject', help='inject a failure through the injector service')
     i.add_argument('--actuator', required=True)
-    i.add_argument('--mode', required=True, choices=['stuck', 'lock', 'float', 'hardover', 'loe',
-                                                     'healthy'])
+    i.add_argument('--mode', required=True, choices=[*MODE_NAMES[1:], MODE_NAMES[0]])
     i.add_argument('--value', type=float, default=0.0)
     i.add_argument('--at', type=float, help='simulated time (default: now)')
     i.add_argument('--duration', type=float, default=0.0)
@@ -220,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument('--json', metavar='FILE', help='also write the result as JSON')
     bc.set_defaults(func=_bag_cmd('check_controller'))
 
+    sy = sub.add_parser('systems', help='list the registered systems (built-in and plug-ins)')
+    sy.set_defaults(func=cmd_systems)
+
     d = sub.add_parser('demo', help="the README's main job")
     d.add_argument('--out')
     d.set_defaults(func=cmd_demo)
@@ -232,6 +250,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = build_parser().parse_args(argv)
     from .params import ParamsError
     from .scenario import ScenarioError
+    from .systems import UnknownSystem
 
     def _term(signum, frame):  # noqa: ARG001 - signal handler signature
         raise KeyboardInterrupt
@@ -240,7 +259,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     signal.signal(signal.SIGTERM, _term)
     try:
         return int(args.func(args) or 0)
-    except (ParamsError, ScenarioError, FileNotFoundError, FileExistsError) as exc:
+    except (ParamsError, ScenarioError, UnknownSystem, FileNotFoundError, FileExistsError) as exc:
         print(f'ftc-ros {args.command}: {exc}', file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

@@ -31,32 +31,14 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
+# the codes are re-exported: they are the actuator layer's modes and event sources
+from .codes import (FAILED_MODES, HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_ALIASES,  # noqa: F401
+                    MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES, SOURCE_SCHEDULE, SOURCE_SERVICE,
+                    SOURCE_WATCHDOG, STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER, mode_from_name)
 from .jit import njit
 from .timebase import first_step_at_or_after
 
-HEALTHY, STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER, LOSS_OF_EFFECTIVENESS = range(6)
-
-MODE_NAMES = ['healthy', 'stuck', 'lock', 'float', 'hardover', 'loe']
-MODE_ALIASES = {
-    'healthy': HEALTHY, 'stuck': STUCK, 'lock': LOCK_IN_PLACE, 'lock_in_place': LOCK_IN_PLACE,
-    'float': FLOAT, 'hardover': HARD_OVER, 'hard_over': HARD_OVER, 'loe': LOSS_OF_EFFECTIVENESS,
-    'loss_of_effectiveness': LOSS_OF_EFFECTIVENESS,
-}
-#: modes in which the actuator no longer follows the command (sigma = 1)
-FAILED_MODES = (STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER)
-
-SOURCE_SCHEDULE, SOURCE_SERVICE, SOURCE_WATCHDOG, SOURCE_EXPIRED = range(4)
-SOURCE_NAMES = ['schedule', 'service', 'watchdog', 'expired']
-
 EV_PENDING, EV_ACTIVE, EV_DONE, EV_CANCELLED = range(4)
-
-
-def mode_from_name(name: str) -> int:
-    """Mode constant for a mode name; ValueError naming the allowed names."""
-    try:
-        return MODE_ALIASES[str(name).lower()]
-    except KeyError:
-        raise ValueError(f'mode: expected one of {", ".join(MODE_NAMES)}, found {name!r}')
 
 
 #: the actuator layer's arrays as one kernel argument (limits, per-actuator state, the
