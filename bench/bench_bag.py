@@ -2,8 +2,20 @@
 
 Prints:
 
-1. ``BagWriter.write_raw`` alone: messages/s for serialized contract messages
-   (rclpy's bytes of the Kamali sizes), no DDS.
+1. The live recorder's writer, in one process, no DDS: the hand-framed
+   ``BagWriter.write_raw`` against ``LiveBagWriter.write_raw`` (built on
+   ``mcap.writer.Writer``, 32 KiB chunks, ``flush()`` every 15 000 messages =
+   every 0.5 s at 30 000 msg/s, as the recorder's ``bag.flush_period``) and
+   bare ``mcap.writer.Writer.add_message``, for the serialized contract
+   messages (rclpy's bytes, 93-133 bytes, prepared in advance): sustained
+   msg/s and us per message flat out (best of 3 runs), then paced at 30 000 msg/s for 2 s
+   (achieved rate, worst lag behind the schedule, CPU share), and whether
+   each holds 30 000 msg/s with a margin of 2 (the recorder's rclpy callbacks
+   need the rest of the core).
+1b. Reading the contract topics of a 20 000-step bag: rosbags (``AnyReader``
+   + ``deserialize_cdr``, what :func:`ftc_ros.bag.read_messages` does) against
+   the column reader (:func:`ftc_ros.bag.contract_columns`: MCAP scan + numpy
+   decode), us per message; and ``write_result``'s bulk path in msg/s.
 2. The ``bag_recorder`` node fed over DDS as fast as a reliable KEEP_ALL
    publisher can go (lockstep QoS, so nothing may be dropped): the messages/s
    the recorder sustains (from its receive times) and the missing steps its
@@ -17,7 +29,8 @@ Prints:
 ``--graph`` adds a realtime run of the node graph at 500 Hz (``ftc-ros run
 --mode realtime``) and prints the recorder's counters for it (plant/state must
 show no gap; controller-side skips show up on actuators/command).
-Figures, not asserts: ``python bench/bench_bag.py [--seconds S] [--graph]``.
+``--offline`` prints 1 and 1b only (no ROS graph).
+Figures, not asserts: ``python bench/bench_bag.py [--seconds S] [--graph] [--offline]``.
 Set ROS_DOMAIN_ID to run beside other graphs (default 65).
 """
 from __future__ import annotations
@@ -80,24 +93,143 @@ def serialized_step(msgs, k: int, dt_ns: int):
     return out
 
 
-def bench_writer(n_steps: int = 40_000) -> None:
-    msgs = contract_messages()
-    steps = [serialized_step(msgs, k, 2_000_000) for k in range(200)]
+RATE = 30_000           # msg/s the live recorder must hold in one process
+MARGIN = 2.0            # flat-out rate / RATE needed: the rclpy callbacks share the core
+FLUSH_EVERY = 15_000    # messages between flush() calls: bag.flush_period 0.5 s at RATE
+
+
+class _BareMcap:
+    """mcap.writer.Writer on its own (no rosbag2 bookkeeping), for reference."""
+
+    def __init__(self, path: Path):
+        from mcap.writer import CompressionType, Writer
+        path.mkdir()
+        self._f = open(path / 'bare.mcap', 'wb')
+        self.w = Writer(self._f, chunk_size=32768, compression=CompressionType.NONE)
+        self.w.start('ros2', 'bench')
+        self.cids: dict[str, int] = {}
+        self.message_count = 0
+
+    def add_topic(self, topic: str, msgtype: str) -> None:
+        sid = self.w.register_schema(msgtype, 'ros2msg', bag.msgdef_text(msgtype).encode())
+        self.cids[bag.fq(topic)] = self.w.register_channel(bag.fq(topic), 'cdr', sid)
+
+    def write_raw(self, topic: str, t: int, data: bytes) -> None:
+        self.w.add_message(self.cids[topic], t, data, t)
+        self.message_count += 1
+
+    def flush(self) -> None:
+        self.w.flush()
+
+    def close(self) -> None:
+        self.w.finish()
+        self._f.close()
+
+
+def _writer_run(make, steps, n_messages: int, paced_s: float = 0.0) -> dict:
+    """Write n_messages (or RATE msg/s for paced_s s) with one writer; figures."""
     with tempfile.TemporaryDirectory() as tmp:
-        w = bag.BagWriter(Path(tmp) / 'w')
+        w = make(Path(tmp) / 'w')
         for topic in steps[0]:
             w.add_topic(topic, bag.CONTRACT_TOPICS[topic])
-        fq = {t: bag.fq(t) for t in steps[0]}
+        items = [(bag.fq(t), d) for step in steps for t, d in step.items()]
+        n = int(paced_s * RATE) if paced_s else n_messages
+        lag = 0.0
+        c0 = time.process_time()
         t0 = time.perf_counter()
-        for k in range(n_steps):
-            for topic, data in steps[k % 200].items():
-                w.write_raw(fq[topic], k * 2_000_000, data)
+        per_ms = RATE // 1000
+        for i in range(n):
+            topic, data = items[i % len(items)]
+            w.write_raw(topic, (i // 5) * 2_000_000, data)
+            if i % FLUSH_EVERY == FLUSH_EVERY - 1:
+                w.flush()
+            if paced_s and i % per_ms == per_ms - 1:     # 30 messages per ms of schedule
+                due = t0 + (i + 1) / RATE
+                now = time.perf_counter()
+                if now < due:
+                    time.sleep(due - now)
+                else:
+                    lag = max(lag, now - due)
+        t_write = time.perf_counter() - t0
         w.close()
-        dt = time.perf_counter() - t0
-        n = w.message_count
-        size = w.mcap_path.stat().st_size
-    print(f'1. BagWriter.write_raw: {n} messages in {dt:.2f} s = {n / dt:,.0f} msg/s '
-          f'({size / n:.0f} bytes/message on disk, incl. index)')
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - c0
+    return {'n': n, 'rate': n / t_write, 'us': 1e6 * t_write / n, 'wall': wall,
+            'lag_ms': 1e3 * lag, 'cpu_share': cpu / wall}
+
+
+def bench_writer() -> None:
+    """1: the hand-framed BagWriter against mcap.writer.Writer for the live recorder."""
+    msgs = contract_messages()
+    steps = [serialized_step(msgs, k, 2_000_000) for k in range(200)]
+    sizes = sorted({len(d) for d in steps[0].values()})
+    print(f'1. live writer, one process, contract messages of {sizes[0]}-{sizes[-1]} bytes, '
+          f'flush() every {FLUSH_EVERY} messages:')
+    writers = {'BagWriter (hand-framed)': bag.BagWriter,
+               'LiveBagWriter (mcap.writer.Writer)': bag.LiveBagWriter,
+               'mcap.writer.Writer alone': _BareMcap}
+    for name, make in writers.items():
+        _writer_run(make, steps, 20_000)                         # warm up
+        # best of 3: the machine is shared, the fastest run is the writer's own cost
+        flat = max((_writer_run(make, steps, 150_000) for _ in range(3)),
+                   key=lambda r: r['rate'])
+        paced = _writer_run(make, steps, 0, paced_s=2.0)
+        holds = flat['rate'] >= MARGIN * RATE and paced['rate'] >= 0.99 * RATE
+        print(f'   {name:36s} flat out {flat["rate"]:9,.0f} msg/s ({flat["us"]:5.2f} us/msg, '
+              f'{RATE * flat["us"] / 1e4:4.1f} % of a core at {RATE:,} msg/s); paced at '
+              f'{RATE:,}: {paced["rate"]:,.0f} msg/s, worst lag {paced["lag_ms"]:.1f} ms, '
+              f'CPU {paced["cpu_share"]:.0%} -> '
+              f'{"holds" if holds else "does NOT hold"} {RATE:,} msg/s with margin {MARGIN:g}')
+
+
+def bench_decode(n_steps: int = 20_000) -> None:
+    """1b: rosbags' per-message decoding against the column reader; write_result's rate."""
+    from rosbags.highlevel import AnyReader
+    res = _synthetic_result(n_steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag.typestore()
+        t0 = time.perf_counter()
+        path = bag.write_result(res, Path(tmp) / 'dec')
+        t_write = time.perf_counter() - t0
+        n_all = bag.read_info(path)['message_count']
+        topics = ['/' + t for t in bag.CONTRACT_TOPICS]
+        t0 = time.perf_counter()
+        n = 0
+        with AnyReader([path], default_typestore=bag.typestore()) as reader:
+            conns = [c for c in reader.connections if c.topic in topics]
+            for conn, _, raw in reader.messages(connections=conns):
+                reader.typestore.deserialize_cdr(raw, conn.msgtype)
+                n += 1
+        t_rosbags = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        m = sum(len(c['step']) if c else len(msgs)
+                for c, _, msgs in bag.contract_columns(path).values())
+        t_cols = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        bag.read_result(path)
+        t_result = time.perf_counter() - t0
+    print(f'1b. write_result (numpy bulk path): {n_all} messages in {t_write:.2f} s = '
+          f'{n_all / t_write:,.0f} msg/s')
+    print(f'    decode {n} contract messages: rosbags AnyReader + deserialize_cdr '
+          f'{1e6 * t_rosbags / n:.1f} us/msg ({t_rosbags:.2f} s); column reader '
+          f'(scan + numpy) {1e6 * t_cols / m:.2f} us/msg ({t_cols:.2f} s), '
+          f'{t_rosbags / t_cols:.0f} x faster; read_result (all of it) {t_result:.2f} s')
+
+
+def _synthetic_result(k_steps: int):
+    """A RunResult of Kamali sizes (n 3, M 2, N 4, P 2) with random series."""
+    from ftc_ros.core.result import RunResult
+    rng = np.random.default_rng(1)
+    dt = 1e-3
+    t = np.arange(k_steps) * dt
+    y, y_m = rng.normal(size=(k_steps, 2)), rng.normal(size=(k_steps, 2))
+    return RunResult(
+        scenario='bench', system='bench', controller='adaptive', dt=dt, t=t,
+        x=rng.normal(size=(k_steps, 3)), y=y, r=rng.normal(size=(k_steps, 2)), y_m=y_m,
+        e=y - y_m, v=rng.normal(size=(k_steps, 4)), u=rng.normal(size=(k_steps, 4)),
+        estimate_norms=np.abs(rng.normal(size=(k_steps, 2))),
+        estimate_names=['theta_1', 'theta_2'], actuator_names=['u1', 'u2', 'u3', 'u4'],
+        output_names=['y1', 'y2'], state_names=['x1', 'x2', 'x3'], mode='offline')
 
 
 class Recorder:
@@ -282,10 +414,14 @@ def main() -> None:
     ap.add_argument('--seconds', type=float, default=5.0, help='length of the live benches')
     ap.add_argument('--burst-steps', type=int, default=20_000)
     ap.add_argument('--graph', action='store_true', help='also a 500 Hz realtime graph run')
+    ap.add_argument('--offline', action='store_true', help='only 1 and 1b (no ROS graph)')
     args = ap.parse_args()
     print(f'bench_bag: ROS_DOMAIN_ID {os.environ["ROS_DOMAIN_ID"]}, {os.cpu_count()} CPUs, '
           f'load {os.getloadavg()[0]:.1f}')
     bench_writer()
+    bench_decode()
+    if args.offline:
+        return
     with tempfile.TemporaryDirectory(prefix='bench_bag_') as tmp:
         tmp = Path(tmp)
         try:

@@ -9,7 +9,7 @@ Commands (dispatched by :mod:`ftc_ros.cli`):
   ``wall start + (log time - start) / R``, with the QoS the bag recorded as
   offered (see :func:`replay_qos`). ``--clock`` publishes ``/clock`` (the bag
   time of the moment) at 100 Hz of wall time.
-* ``ftc-ros bag repair BAG``: :func:`cmd_repair`, :func:`ftc_ros.bag.repair_bag`.
+* ``ftc-ros bag repair BAG``: :func:`cmd_repair`, :func:`ftc_ros.bag.repair.repair_bag`.
 * ``ftc-ros bag check-controller BAG [--set KEY=VALUE ...]``:
   :func:`cmd_check_controller`, :func:`check_controller`: feeds the bag's recorded
   ``plant/state`` and ``reference/state`` into the scenario's controller (built
@@ -19,8 +19,9 @@ Commands (dispatched by :mod:`ftc_ros.cli`):
   for offline bags (``ftc_ros.series`` record) and graph bags (lockstep,
   realtime, recorded replays) alike.
 
-The live recorder (``nodes/bag_recorder.py``) uses the helpers for QoS and the
-``step`` counters here. rclpy is imported only where a command needs it.
+The live recorder (``nodes/bag_recorder.py``) uses the ``step`` counters here;
+the QoS helpers live in :mod:`ftc_ros.bag.qos` (re-exported here). rclpy is
+imported only where a command needs it.
 """
 from __future__ import annotations
 
@@ -32,25 +33,25 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .bag import (CONTRACT_TOPICS, META_SERIES, BagError, _bag_files, _bag_path,
-                  _contract_columns, _msgtype_name, _parse_qos, _RawMessages, _scan_mcap,
-                  fq, read_info, read_messages, recording_info, scenario_text)
+from .bag import (CONTRACT_TOPICS, META_SERIES, BagError, RawMessages, bag_files, bag_path,
+                  contract_columns, decode_columns, fq, guess_mode, msgtype_name,
+                  offered_qos_yaml, parse_qos, qos_compatible, qos_dict, read_info,
+                  read_messages, recording_info, recording_qos, replay_qos, result_from_bag,
+                  scan_mcap, scenario_text, typestore)
 
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_USAGE = 2
 
-_INF_NS = 2 ** 63 - 1
 #: the player starts once every awaited subscription has been matched this long (s)
 SETTLE_S = 0.5
-_INFINITE = {'sec': 9223372036, 'nsec': 854775807}
 
 
 # --------------------------------------------------------------------------------------
@@ -122,104 +123,12 @@ class StepGaps:
 
 
 # --------------------------------------------------------------------------------------
-# QoS: offered profiles <-> rosbag2's offered_qos_profiles YAML <-> rclpy QoSProfile
+# Message classes
 # --------------------------------------------------------------------------------------
-
-def _duration_dict(d: Any) -> dict[str, int]:
-    ns = int(getattr(d, 'nanoseconds', d))
-    if ns >= _INF_NS or ns < 0:
-        return dict(_INFINITE)
-    sec, nsec = divmod(ns, 1_000_000_000)
-    return {'sec': sec, 'nsec': nsec}
-
-
-def _policy_name(value: Any) -> str:
-    name = getattr(value, 'name', None)
-    return str(name).lower() if name else str(value).lower()
-
-
-def qos_dict(qos: Any) -> dict[str, Any]:
-    """An rclpy QoSProfile (e.g. an offered one from discovery) in rosbag2's version-9 form."""
-    return {
-        'history': _policy_name(qos.history),
-        'depth': int(qos.depth),
-        'reliability': _policy_name(qos.reliability),
-        'durability': _policy_name(qos.durability),
-        'deadline': _duration_dict(qos.deadline),
-        'lifespan': _duration_dict(qos.lifespan),
-        'liveliness': _policy_name(qos.liveliness),
-        'liveliness_lease_duration': _duration_dict(qos.liveliness_lease_duration),
-        'avoid_ros_namespace_conventions': bool(qos.avoid_ros_namespace_conventions),
-    }
-
-
-def offered_qos_yaml(infos: Iterable[Any]) -> str:
-    """offered_qos_profiles text of the publishers found by discovery (TopicEndpointInfo)."""
-    import yaml
-    profiles = [qos_dict(i.qos_profile) for i in infos]
-    return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip('\n')
-
-
-def _all(profiles: Sequence[Mapping[str, Any]], key: str, value: str) -> bool:
-    return bool(profiles) and all(str(p.get(key, '')) == value for p in profiles)
-
-
-def recording_qos(profiles: Sequence[Mapping[str, Any]]) -> Any:
-    """Subscription QoS that matches every offered profile and loses nothing it can keep.
-
-    Reliable when every publisher offers reliable (then KEEP_ALL), else best
-    effort with a queue of 1000; transient local when every publisher offers it.
-    """
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    reliable = _all(profiles, 'reliability', 'reliable')
-    latched = _all(profiles, 'durability', 'transient_local')
-    durability = DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
-    if reliable:
-        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=durability)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.BEST_EFFORT, durability=durability)
-
-
-def replay_qos(profiles: Sequence[Mapping[str, Any]]) -> Any:
-    """Publisher QoS for replaying a topic recorded with these offered profiles.
-
-    Reliability and durability as recorded (reliable / transient local only
-    when every recorded publisher offered it). History: KEEP_ALL when recorded
-    so, or when unknown (discovery does not tell) on a reliable topic, so a
-    reliable subscriber gets every message; otherwise KEEP_LAST with the
-    recorded depth (at least 10). No profile recorded: reliable, volatile,
-    KEEP_LAST 10.
-    """
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    if not profiles:
-        return QoSProfile(depth=10)
-    reliable = _all(profiles, 'reliability', 'reliable')
-    latched = _all(profiles, 'durability', 'transient_local')
-    hist = {str(p.get('history', 'unknown')) for p in profiles}
-    depth = max(int(p.get('depth', 0) or 0) for p in profiles)
-    kw = {'reliability': ReliabilityPolicy.RELIABLE if reliable else
-          ReliabilityPolicy.BEST_EFFORT,
-          'durability': DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE}
-    if 'keep_all' in hist or (reliable and not latched and not hist & {'keep_last'}):
-        return QoSProfile(history=HistoryPolicy.KEEP_ALL, **kw)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, 1000 if latched else 10),
-                      **kw)
-
-
-def _compatible(offered: Any, requested: Any) -> bool:
-    """Whether a publisher's QoS can match a subscription's (reliability, durability)."""
-    from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    if (requested.reliability == ReliabilityPolicy.RELIABLE
-            and offered.reliability == ReliabilityPolicy.BEST_EFFORT):
-        return False
-    return not (requested.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                and offered.durability == DurabilityPolicy.VOLATILE)
-
 
 def msg_class(msgtype: str) -> Any:
     """The Python message class of ``pkg/msg/Type`` (BagError if it is not installed)."""
-    name = _msgtype_name(msgtype)
+    name = msgtype_name(msgtype)
     parts = name.split('/')
     if len(parts) != 3:
         raise BagError(f'message type {msgtype!r}: expected pkg/msg/Type')
@@ -245,23 +154,23 @@ class Playback:
 
     def __init__(self, path: str | Path, topics: Sequence[str] | None = None):
         """Read the bag's index of messages (the payloads stay in the loaded file)."""
-        p = _bag_path(path)
+        p = bag_path(path)
         self.path = p
-        files = _bag_files(p)
+        files = bag_files(p)
         names: list[str] = []
         types: list[str] = []
         profiles: list[list[dict[str, Any]]] = []
         if all(f.suffix == '.mcap' for f in files):
-            scan = _scan_mcap(files, None)
+            scan = scan_mcap(files, None)
             cids, times, raws = scan.in_file_order()
             index: dict[int, int] = {}
             for cid, (topic, msgtype, meta) in sorted(scan.channels.items()):
                 t = fq(topic)
                 if t not in names:
                     names.append(t)
-                    types.append(_msgtype_name(msgtype))
+                    types.append(msgtype_name(msgtype))
                     try:
-                        profiles.append(_parse_qos(meta.get('offered_qos_profiles', '')))
+                        profiles.append(parse_qos(meta.get('offered_qos_profiles', '')))
                     except BagError:
                         profiles.append([])
                 index[cid] = names.index(t)
@@ -273,13 +182,13 @@ class Playback:
             info = read_info(p)
             for topic, (msgtype, _) in info['topics'].items():
                 names.append(fq(topic))
-                types.append(_msgtype_name(msgtype))
+                types.append(msgtype_name(msgtype))
                 profiles.append([])
             for topic, t, data in read_messages(p, raw=True):
                 items.append(data)
                 tl.append(t)
                 ti.append(names.index(fq(topic)))
-            raws = _RawMessages(items)
+            raws = RawMessages(items)
             times = np.asarray(tl, dtype=np.uint64)
             tidx = np.asarray(ti, dtype=np.int64)
         self.topic_names = names
@@ -418,7 +327,7 @@ class Player:
             for i, pub in self.pubs.items():
                 # subscriptions discovery shows (that can match this publisher) must match too,
                 # so a subscriber present from the start misses nothing
-                known = sum(_compatible(pub.qos_profile, info.qos_profile) for info in
+                known = sum(qos_compatible(pub.qos_profile, info.qos_profile) for info in
                             self.node.get_subscriptions_info_by_topic(names[i]))
                 if pub.get_subscription_count() < max(n if i in watch else 0, known):
                     short.append(names[i])
@@ -646,9 +555,9 @@ def cmd_repair(args: Any) -> int:
 def load_bag_scenario(path: str | Path, sets: Sequence[str] = (), scenario: str | None = None,
                       info: Mapping[str, Any] | None = None) -> Any:
     """The scenario a bag was run with (its recorded text, or ``scenario``), ``sets`` applied."""
-    from .scenario import load_any_scenario
+    from .scenario import load_scenario
     if scenario:
-        return load_any_scenario(scenario, list(sets))
+        return load_scenario(scenario, list(sets))
     text = scenario_text(path, info)
     if not text:
         raise BagError(f'{path}: the bag records no scenario (no ftc_ros.scenario record, no '
@@ -656,19 +565,18 @@ def load_bag_scenario(path: str | Path, sets: Sequence[str] = (), scenario: str 
     with tempfile.TemporaryDirectory(prefix='ftc_ros_scn_') as tmp:
         f = Path(tmp) / 'scenario.yaml'
         f.write_text(text, encoding='utf-8')
-        return load_any_scenario(f, list(sets))
+        return load_scenario(f, list(sets))
 
 
 def _topic_times(p: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
     """(steps, log times) of a step-carrying topic, in log-time order."""
-    files = _bag_files(p)
+    files = bag_files(p)
     if all(f.suffix == '.mcap' for f in files):
-        from .bag import _decode_columns, typestore
-        found = _scan_mcap(files, [topic]).topic(topic)
+        found = scan_mcap(files, [topic]).topic(topic)
         if found is None:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         msgtype, _, raws, times = found
-        cols, _ = _decode_columns(_msgtype_name(msgtype), raws, typestore())
+        cols, _ = decode_columns(msgtype_name(msgtype), raws, typestore())
         return cols['step'].astype(np.int64), times.astype(np.int64)
     steps, times = [], []
     for _, t, msg in read_messages(p, [topic]):
@@ -686,7 +594,7 @@ def timing_from_bag(path: str | Path, steps: np.ndarray, dt: float) -> dict[str,
     next tick's state), or never. Watchdog events come from failures/events
     (actuator ``*``).
     """
-    p = _bag_path(path)
+    p = bag_path(path)
     s_steps, s_t = _topic_times(p, 'plant/state')
     a_steps, a_t = _topic_times(p, 'actuators/applied')
 
@@ -716,34 +624,26 @@ def timing_from_bag(path: str | Path, steps: np.ndarray, dt: float) -> dict[str,
             'source': 'bag: recorder receive times (applied k - state k)'}
 
 
-def _guess_mode(p: Path) -> str:
-    """Lockstep when plant/state log times equal the header stamps, else realtime."""
-    for _, t, msg in read_messages(p, ['plant/state']):
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-        return 'lockstep' if stamp == t else 'realtime'
-    return 'lockstep'
-
-
 def load_run(path: str | Path, scenario: str | None = None) -> tuple[Any, dict[str, Any]]:
     """RunResult of any bag ftc_ros wrote, and its recording information.
 
-    Offline bags (with the ``ftc_ros.series`` record) go through
-    :func:`ftc_ros.bag.read_result`; graph bags (lockstep, realtime, recorded
-    replays) through :func:`ftc_ros.launch.result_from_bag` with the scenario
-    they record; realtime ones get timing from :func:`timing_from_bag`.
+    Every bag goes through :func:`ftc_ros.bag.result_from_bag`: offline bags
+    (with the ``ftc_ros.series`` record) with their own record; graph bags
+    (lockstep, realtime, recorded replays) with the scenario they record (or
+    ``scenario``) and the mode the recorder recorded. A lockstep bag whose
+    steps do not start at 0 (a replay started past step 0) is read with the
+    realtime rules; realtime ones get timing from :func:`timing_from_bag`.
     """
-    p = _bag_path(path)
+    p = bag_path(path)
     info = read_info(p)
     rec = recording_info(info)
     if info['custom_data'].get(META_SERIES) or info['metadata'].get(META_SERIES):
-        from .bag import read_result
-        return read_result(p), rec
+        return result_from_bag(p, None, 'offline', info=info), rec
     scn = load_bag_scenario(p, (), scenario, info)
-    from .launch import result_from_bag
-    mode = rec.get('mode') or _guess_mode(p)
-    res = result_from_bag(p, scn, mode)
+    mode = rec.get('mode') or guess_mode(p)
+    res = result_from_bag(p, scn, mode, info=info)
     if mode == 'lockstep' and res.steps == 0:
-        res = result_from_bag(p, scn, 'realtime')   # a replay started past step 0
+        res = result_from_bag(p, scn, 'realtime', info=info)   # a replay started past step 0
         res.mode = 'lockstep'
     if mode == 'realtime' and res.steps:
         steps = np.rint(np.asarray(res.t) / scn.dt).astype(np.int64)
@@ -803,12 +703,12 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
     controller used the newest reference it had, not necessarily reference k,
     so differences there need not mean a changed controller.
     """
-    from .core.roles import make_roles
-    p = _bag_path(path)
+    from .systems import system_of
+    p = bag_path(path)
     info = read_info(p)
     rec = recording_info(info)
     scn = load_bag_scenario(p, sets, scenario, info)
-    cols = _contract_columns(p)
+    cols = contract_columns(p)
     for rel in ('plant/state', 'reference/state', 'actuators/command'):
         if rel not in cols:
             raise BagError(f'{p}: no {rel} messages: cannot run a controller on this bag')
@@ -836,7 +736,7 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
     x, y, yd = (pick(pc, pi, ps, k) for k in ('x', 'y', 'y_dot'))
     r, ym, ymd, ymdd = (pick(rc, ri, rs, k) for k in ('r', 'y_m', 'y_m_dot', 'y_m_ddot'))
     v_rec = pick(vc, vi, vs, 'effort')
-    _, _, _, ctrl = make_roles(scn, kind)
+    ctrl = system_of(scn).controller(scn, kind)
     v_new = np.full_like(v_rec, np.nan)
     contiguous = bool(np.all(np.diff(steps) == 1))
     for i, k in enumerate(steps.tolist()):
@@ -860,7 +760,7 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
     out: dict[str, Any] = {
         'bag': str(p), 'scenario': scn.name, 'controller': ctrl.kind, 'sets': list(sets),
         'mode': rec.get('mode') or ('offline' if info['custom_data'].get(META_SERIES)
-                                    else _guess_mode(p)),
+                                    else guess_mode(p)),
         'steps': int(len(steps)), 'first_step': int(steps[0]), 'last_step': int(steps[-1]),
         'contiguous': contiguous, 'atol': atol, 'rtol': rtol,
         'differing_steps': int(len(bad_rows)), 'equal': not len(bad_rows),

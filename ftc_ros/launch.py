@@ -28,10 +28,9 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-import numpy as np
-
-from .core.actuators import MODE_NAMES
-from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, FailureRecord, RunResult
+from .bag import result_from_bag
+from .core.codes import MODE_NAMES
+from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, RunResult
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.05
@@ -383,69 +382,6 @@ def check_bag_complete(res: RunResult, plant_steps: int) -> None:
         res.status = STATUS_ERROR
         res.message = (f'the bag holds steps 0..{res.steps - 1} of the {plant_steps} the '
                        f'plant ran (see logs/bag_recorder.log)')
-
-
-def result_from_bag(bag: Path, scn, mode: str) -> RunResult:
-    """RunResult from a graph run's bag (plant states with status RUNNING define the steps)."""
-    from .bag import read_messages
-    xs, ys, rs, yms, vs, us, ests, es = {}, {}, {}, {}, {}, {}, {}, {}
-    est_names: List[str] = []
-    failures: List[FailureRecord] = []
-    end_status = None
-    for topic, _t, msg in read_messages(bag):
-        topic = topic.lstrip('/')
-        if topic == 'plant/state':
-            if msg.status == 0:
-                xs[msg.step] = np.asarray(msg.x, float)
-                ys[msg.step] = np.asarray(msg.y, float)
-            else:
-                end_status = int(msg.status)
-        elif topic == 'reference/state':
-            rs[msg.step] = np.asarray(msg.r, float)
-            yms[msg.step] = np.asarray(msg.y_m, float)
-        elif topic == 'actuators/command':
-            vs[msg.step] = np.asarray(msg.effort, float)
-        elif topic == 'actuators/applied':
-            us[msg.step] = np.asarray(msg.effort, float)
-        elif topic == 'controller/status':
-            if msg.status == 0 and len(msg.e):
-                es[msg.step] = np.asarray(msg.e, float)
-                ests[msg.step] = np.asarray(msg.estimate_norms, float)
-                est_names = list(msg.estimate_names)
-        elif topic == 'failures/events' and msg.actuator != '*':
-            failures.append(FailureRecord(
-                t=float(msg.start_time), step=int(round(msg.start_time / scn.dt)),
-                actuator=msg.actuator, index=int(msg.index), mode=MODE_NAMES[msg.mode],
-                value=float(msg.value), applied_value=float(msg.applied_value),
-                source=['schedule', 'service', 'watchdog', 'expired'][msg.source],
-                duration=float(msg.duration)))
-    steps = sorted(k for k in xs if k in us and k in vs and k in yms)
-    if mode == 'lockstep':
-        # lockstep: every step up to the end is present (a gap would be a bug)
-        steps = [k for i, k in enumerate(steps) if k == i]
-
-    def stack(d, width):
-        return np.array([d[k] for k in steps]) if steps else np.zeros((0, width))
-
-    K = len(steps)
-    t = (np.asarray(steps, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
-    y = stack(ys, 0)
-    ym = stack(yms, 0)
-    res = RunResult(
-        scenario=scn.name, system=scn.system,
-        controller=getattr(scn, 'kind', 'adaptive'), dt=scn.dt, t=t,
-        x=stack(xs, 0), y=y, r=stack(rs, 0), y_m=ym, e=y - ym if K else y.copy(),
-        v=stack(vs, 0), u=stack(us, 0),
-        estimate_norms=np.array([ests.get(k, np.full(len(est_names), np.nan)) for k in steps])
-        if K else np.zeros((0, len(est_names))),
-        estimate_names=est_names, actuator_names=list(scn.actuator_names),
-        output_names=[f'y{i + 1}' for i in range(y.shape[1] if K else 0)],
-        state_names=[f'x{i + 1}' for i in range(len(xs[steps[0]]) if K else 0)],
-        failures=sorted(failures, key=lambda f: f.t), mode=mode)
-    if end_status == 1:
-        res.status = STATUS_DIVERGED
-        res.message = f'plant diverged at t = {t[-1] + scn.dt:.3f} s' if K else 'diverged'
-    return res
 
 
 def demo(out: Optional[str]) -> int:

@@ -129,5 +129,3 @@ def common_schema(system_name: str) -> Dict[str, Field]:
 __all__ = ['FAILURE_SCHEMA', 'ScenarioError', 'ParamsError', 'build_scenario', 'common_schema',
            'load_scenario', 'load_with', 'parse_failures']
 
-
-load_any_scenario = load_scenario   # TRANSITION-ALIAS: removed once every caller is moved

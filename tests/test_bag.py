@@ -13,7 +13,6 @@ import hashlib
 import json
 import os
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -176,6 +175,52 @@ def test_every_type_decodes_equal_in_rosbags_and_mcap_ros2(tmp_path, compression
     # and through ftc_ros's own reader
     mine = [(t, ns, plain(m)) for t, ns, m in bag.read_messages(tmp_path / 'b')]
     assert mine == expected
+
+
+def test_live_writer_bag_decodes_equal_and_repairs_after_a_kill(tmp_path):
+    """LiveBagWriter (mcap.writer.Writer): the same bag for every reader; a kill loses a chunk."""
+    from rosbags.rosbag2 import Reader
+    expected = []
+    with bag.LiveBagWriter(tmp_path / 'live', chunk_size=512, scenario_text='name: live\n',
+                           provenance={'who': 'test'}) as w:
+        for msgtype in FTC_TYPES:
+            w.add_topic(_topic_of(msgtype), msgtype, bag.qos_yaml(history='keep_all'))
+        for k in range(5):
+            for msgtype in FTC_TYPES:
+                exp = _expected(msgtype, k)
+                t = 1_000_000 * k + FTC_TYPES.index(msgtype)
+                w.write(_topic_of(msgtype), t, bag.message(msgtype, **exp))
+                expected.append((_topic_of(msgtype), t, exp))
+    got = [x for x in read_rosbags(tmp_path / 'live') if not x[0].startswith('/ftc/')]
+    assert got == expected
+    assert [x for x in read_mcap_ros2(mcap_of(tmp_path / 'live'))
+            if not x[0].startswith('/ftc/')] == expected
+    info = bag.read_info(tmp_path / 'live')
+    assert info['custom_data'][bag.META_SCENARIO] == 'name: live\n'
+    assert info['metadata'][bag.META_PROVENANCE] == {'who': 'test'}
+    with Reader(tmp_path / 'live') as r:
+        assert r.message_count == len(expected) + 2 == info['message_count']
+    meta = yaml.safe_load((tmp_path / 'live' / 'metadata.yaml').read_text())
+    qos = meta['rosbag2_bagfile_information']['topics_with_message_count'][-1]
+    assert qos['topic_metadata']['offered_qos_profiles'][0]['history'] == 'keep_all'
+
+    w = bag.LiveBagWriter(tmp_path / 'killed', scenario_text='name: killed\n')
+    w.add_topic('plant/state', 'ftc_msgs/msg/PlantState')
+    for k in range(3000):
+        w.write('plant/state', k * 1000, bag.message('ftc_msgs/msg/PlantState', step=k,
+                                                     x=np.full(3, k * 0.5)))
+        if k == 1000:
+            w.flush()                             # the recorder's periodic flush
+    written, buffered = w.message_count, w.buffered_messages
+    assert 0 < buffered < written
+    data = w.mcap_path.read_bytes()               # the file as a killed process leaves it
+    w._file.close()
+    w._closed = True
+    w.mcap_path.write_bytes(data)
+    rep = bag.repair_bag(tmp_path / 'killed')
+    assert rep['recovered_messages'] == written - buffered
+    steps = [m.step for _, _, m in bag.read_messages(tmp_path / 'killed', ['plant/state'])]
+    assert steps == list(range(len(steps)))
 
 
 def test_message_and_stamp_helpers():
@@ -449,7 +494,8 @@ def test_read_result_of_a_recorded_rclpy_run(tmp_path):
         np.testing.assert_array_equal(getattr(back, name), getattr(res, name), err_msg=name)
     assert back.actuator_names == res.actuator_names
     assert back.estimate_names == res.estimate_names
-    assert back.state_names == ['x0', 'x1', 'x2', 'x3'] and back.dt == res.dt
+    assert back.state_names == ['x1', 'x2', 'x3', 'x4'] and back.dt == res.dt   # 1-based
+    assert back.output_names == ['y1', 'y2'] and back.mode == 'lockstep'
     assert back.controller == 'adaptive' and back.status == 'ok' and back.failures == []
 
 
@@ -508,18 +554,23 @@ def test_packed_messages_decode_like_rosbags_serialises_them(tmp_path):
         16 * dt_ns, 16 * dt_ns, 36 * dt_ns, 119 * dt_ns]
 
 
-def test_write_result_rate(tmp_path):
-    """Measure write_result's rate (20 000 steps, 100 000 messages)."""
+def test_write_result_bulk_path_writes_every_message_in_step_order(tmp_path):
+    """20 000 steps through the numpy bulk path: every message, no step missing or repeated.
+
+    (The rate is a figure of bench/bench_bag.py; tests time nothing.)
+    """
     res = make_result(k_steps=20_000)
-    bag.typestore()
-    t0 = time.perf_counter()
-    path = bag.write_result(res, tmp_path / 'rate')
-    elapsed = time.perf_counter() - t0
-    n = bag.read_info(path)['message_count']
-    rate = n / elapsed
-    print(f'write_result: {n} messages in {elapsed:.2f} s = {rate:,.0f} messages/s')
-    assert n == 5 * 20_000 + len(res.failures) + 1     # + /ftc/provenance
-    assert rate > 30_000
+    path = bag.write_result(res, tmp_path / 'bulk')
+    info = bag.read_info(path)
+    assert info['message_count'] == 5 * 20_000 + len(res.failures) + 1   # + /ftc/provenance
+    for topic in bag.CONTRACT_TOPICS:
+        if topic != 'failures/events':
+            assert info['topics']['/' + topic][1] == 20_000, topic
+    cols = bag.contract_columns(path)
+    for topic, (c, _, _) in cols.items():
+        if topic != 'failures/events':
+            np.testing.assert_array_equal(c['step'], np.arange(20_000), err_msg=topic)
+    assert_same_result(res, bag.read_result(path))
 
 
 # ---------------------------------------------------------------------------------------
@@ -656,7 +707,7 @@ def test_killed_writer_keeps_closed_chunks(tmp_path, compression):
     assert 0 <= buffered < 400
     with pytest.raises(bag.BagError, match='truncated'):
         list(bag.read_messages(copy))
-    scan = bag._scan_mcap([copy], tolerant=True)     # what a repair tool would recover
+    scan = bag.scan_mcap([copy], tolerant=True)      # what a repair tool would recover
     assert not scan.complete
     assert sum(len(m[0]) for m in scan.msgs.values()) == got
     with pytest.raises(bag.BagError, match=r'no metadata\.yaml'):

@@ -115,7 +115,7 @@ def plant_steps(path):
 
 def kamali_offline_bag(tmp_path, sets=('scenario.duration=2.0',), name='off'):
     """An offline run written as `ftc-ros run --mode offline` writes it, the params recorded."""
-    from ftc_ros.core.engine import run_offline
+    from ftc_ros.systems.kamali.engine import run_offline
     from ftc_ros.params import to_params_yaml
     from ftc_ros.scenario import load_scenario
     scn = load_scenario(KAMALI, list(sets))
@@ -371,7 +371,8 @@ def test_offline_bag_check_controller_report_and_readers(tmp_path):
 
 
 def test_a_lockstep_bag_that_lost_its_end_is_never_reported_ok(tmp_path):
-    from ftc_ros.launch import check_bag_complete, result_from_bag
+    from ftc_ros.bag import result_from_bag
+    from ftc_ros.launch import check_bag_complete
     path, scn, res = kamali_offline_bag(tmp_path, sets=('scenario.duration=0.5',))
     whole = result_from_bag(path, scn, 'lockstep')
     K = whole.steps          # the offline bag's last state carries FINISHED: K = 999 of 1000
@@ -382,6 +383,76 @@ def test_a_lockstep_bag_that_lost_its_end_is_never_reported_ok(tmp_path):
     check_bag_complete(short, K + 3)                # the plant ran 3 steps the bag lacks
     assert short.status == 'error'
     assert f'steps 0..{K - 1} of the {K + 3}' in short.message
+
+
+def _graph_like_bag(path, end_status):
+    """A bag as the recorder leaves it: resends, a gap, a BAD_INPUT status, a watchdog event."""
+    dt_ns = 10_000_000
+    names = ['a', 'b']
+    with bag.BagWriter(path) as w:
+        for topic, ty in bag.CONTRACT_TOPICS.items():
+            w.add_topic(topic, ty)
+
+        def head(k):
+            return {'stamp': bag.stamp(k * dt_ns)}
+        for k in [0, 1, 1, 2, 3, 5, 6]:       # step 1 resent (the later message wins), 4 lost
+            t = k * dt_ns
+            x = [k + 0.5, -k] if k != 1 else [9.0, 9.0]
+            w.write('plant/state', t, bag.message('ftc_msgs/msg/PlantState', header=head(k),
+                                                  step=k, x=x, y=[k * 1.0]))
+            w.write('reference/state', t, bag.message('ftc_msgs/msg/ReferenceState',
+                                                      header=head(k), step=k, r=[1.0],
+                                                      y_m=[k * 0.25]))
+            for topic in ('actuators/command', 'actuators/applied'):
+                w.write(topic, t, bag.message('ftc_msgs/msg/ActuatorCommand', header=head(k),
+                                              step=k, names=names, effort=[k, -k]))
+            if k == 2:    # a status without e (STATUS_BAD_INPUT): other arrays, other size
+                w.write('controller/status', t, bag.message(
+                    'ftc_msgs/msg/ControllerStatus', header=head(k), step=k, status=1,
+                    controller='adaptive'))
+            else:
+                w.write('controller/status', t, bag.message(
+                    'ftc_msgs/msg/ControllerStatus', header=head(k), step=k,
+                    controller='adaptive', e=[0.1, 0.2], estimate_names=['th1'],
+                    estimate_norms=[k * 2.0]))
+            if k == 1:
+                w.write('plant/state', t, bag.message('ftc_msgs/msg/PlantState', header=head(k),
+                                                      step=k, x=[k + 0.5, -k], y=[k * 1.0]))
+        w.write('plant/state', 7 * dt_ns, bag.message('ftc_msgs/msg/PlantState',
+                                                      header=head(7), step=7, status=end_status,
+                                                      x=[0.0, 0.0], y=[0.0]))
+        for actuator, mode, source in (('b', 1, 0), ('*', 1, 2)):
+            w.write('failures/events', 3 * dt_ns, bag.message(
+                'ftc_msgs/msg/FailureEvent', header=head(3), actuator=actuator, index=1,
+                mode=mode, value=0.5, applied_value=0.5, start_time=0.03, source=source))
+
+
+@pytest.mark.parametrize('end_status', [1, 2])
+def test_result_from_bag_graph_rules(tmp_path, end_status):
+    """Lockstep: the gap-free prefix; realtime: every complete step; names, estimates, status."""
+    import types
+    path = tmp_path / 'graphlike'
+    _graph_like_bag(path, end_status)
+    scn = types.SimpleNamespace(name='s', dt=0.01, dt_ns=10_000_000, actuator_names=['A', 'B'],
+                                state_names=['p', 'q'], kind='fixed')
+    lock = bag.result_from_bag(path, scn, 'lockstep')
+    assert lock.steps == 4 and lock.mode == 'lockstep'
+    np.testing.assert_array_equal(lock.t, np.arange(4) * 0.01)
+    np.testing.assert_array_equal(lock.x, [[k + 0.5, -k] for k in range(4)])   # resend wins
+    np.testing.assert_array_equal(lock.e, lock.y - lock.y_m)
+    np.testing.assert_array_equal(lock.estimate_norms[:, 0], [0.0, 2.0, np.nan, 6.0])
+    assert lock.estimate_names == ['th1'] and lock.actuator_names == ['A', 'B']
+    assert lock.state_names == ['p', 'q'] and lock.output_names == ['y1']   # scn has none
+    assert lock.controller == 'fixed' and lock.system == ''
+    assert [(f.actuator, f.step, f.mode, f.source) for f in lock.failures] == [
+        ('b', 3, 'stuck', 'schedule')]                      # the watchdog's '*' left out
+    assert lock.status == ('diverged' if end_status == 1 else 'ok')
+    real = bag.result_from_bag(path, scn, 'realtime')
+    np.testing.assert_array_equal(real.t, np.array([0, 1, 2, 3, 5, 6]) * 0.01)
+    # no scenario object: what the bag records, generic 1-based names
+    bare = bag.result_from_bag(path, None, 'lockstep')
+    assert bare.actuator_names == ['a', 'b'] and bare.state_names == ['x1', 'x2']
+    assert bare.controller == 'adaptive' and bare.dt == 0.01 and bare.steps == 4
 
 
 # ---------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import KAMALI, node_exe
 from ftc_ros.systems.kamali.engine import run_offline
-from ftc_ros.launch import result_from_bag
+from ftc_ros.bag import result_from_bag
 from ftc_ros.report import compute_metrics
 from ftc_ros.scenario import load_scenario
 

@@ -16,9 +16,13 @@ control topics are counted per topic: logged at the end, on ``/diagnostics``,
 and in the bag's ``ftc_ros.recording`` record (MCAP metadata and
 metadata.yaml custom_data), which also holds the mode and message counts.
 
-Crash safety: chunks go to disk when full and at least every
-``bag.flush_period`` s, so a SIGKILL loses at most the chunk in progress
-(``ftc-ros bag repair`` rebuilds the index and metadata.yaml from the rest).
+The writer is :class:`ftc_ros.bag.live.LiveBagWriter` (``mcap.writer.Writer``
+frames the MCAP records; ``bench/bench_bag.py`` measures it against the
+hand-framed :class:`ftc_ros.bag.writer.BagWriter`: both hold 30 000 msg/s in
+one process, see the bench). Crash safety: chunks go to disk when full and at
+least every ``bag.flush_period`` s, so a SIGKILL loses at most the chunk in
+progress (``ftc-ros bag repair`` rebuilds the index and metadata.yaml from the
+rest).
 SIGINT/SIGTERM: take what is queued (until the topics are quiet for 0.3 s,
 or, while a run goes on, until nothing is queued; at most
 ``bag.drain_timeout`` s; a second signal skips this), then finalize the bag.
@@ -37,9 +41,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
 from ..bag import (CONTRACT_TOPICS, META_RECORDING, META_SCENARIO, SCENARIO_TOPIC, BagError,
-                   BagWriter, provenance_info, qos_yaml, typestore)
-from ..bag_tools import (STEP_TYPES, StepGaps, msg_class, offered_qos_yaml, qos_dict,
-                         recording_qos, step_of)
+                   LiveBagWriter, offered_qos_yaml, provenance_info, qos_dict, qos_yaml,
+                   recording_qos, typestore)
+from ..bag_tools import STEP_TYPES, StepGaps, msg_class, step_of
 from ..params import Field, ParamsError, validate
 from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
 
@@ -119,8 +123,8 @@ class BagRecorder(Node):
         if scenario_text is None:
             topics[SCENARIO_TOPIC] = 'std_msgs/msg/String'
         try:
-            self.writer = BagWriter(p['bag.path'], scenario_text=scenario_text,
-                                    provenance=provenance_info())
+            self.writer = LiveBagWriter(p['bag.path'], scenario_text=scenario_text,
+                                        provenance=provenance_info())
         except BagError as exc:
             raise ParamsError('<parameters of bag_recorder>', 'bag.path',
                               'a new or empty directory', str(exc)) from None
