@@ -1,7 +1,8 @@
 """adaptive_controller: the adaptive law (or a baseline) between the state and the command.
 
 Subscribes plant/state and reference/state, publishes actuators/command and
-controller/status. Lockstep: computes step k once it holds plant state k and
+controller/status. The step protocol is :class:`driver.StepSync`'s (trigger:
+plant/state). Lockstep: computes step k once it holds plant state k and
 reference k; a resent state k gets the same command again. Realtime: computes
 on every new plant state with reference k (the reference model runs half a
 period ahead), or the newest reference when k's is not there (zero-order hold).
@@ -18,6 +19,7 @@ from rclpy.node import Node
 from ..systems import system_of
 from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters)
+from .driver import JUMP, READY, RESEND, StepSync
 
 
 class AdaptiveController(Node):
@@ -40,10 +42,7 @@ class AdaptiveController(Node):
         self.pub = self.create_publisher(ActuatorCommand, 'actuators/command', qos)
         self.status_pub = self.create_publisher(ControllerStatus, 'controller/status', qos)
         self.diag = Diagnostics(self)
-        self.refs: Dict[int, tuple] = {}
-        self.latest_ref = None
-        self.pending: Dict[int, PlantState] = {}
-        self.cache: Dict[int, ActuatorCommand] = {}
+        self.sync = StepSync(self.mode, ('state', 'reference'), trigger='state')
         self.error = ''
         self.bad_inputs = 0
         self.create_subscription(PlantState, 'plant/state', self._state, qos)
@@ -78,42 +77,26 @@ class AdaptiveController(Node):
         if any(v is None for v in vals):
             self._bad('reference/state', msg.step)
             return
-        if self.mode == 'realtime':
-            self.latest_ref = vals
-            self.refs[msg.step] = vals
-            if len(self.refs) > 32:         # keep the last 16 steps' (best effort drops some)
-                for old in [j for j in self.refs if j < msg.step - 16]:
-                    del self.refs[old]
-            return
-        if msg.step >= self.ctrl.k:
-            self.refs[msg.step] = vals
-        st = self.pending.pop(msg.step, None)
-        if st is not None:
-            self._state(st)
+        verdict, got = self.sync.offer('reference', msg.step, vals, self.ctrl.k)
+        if verdict == READY:
+            self._compute(got)
 
     def _state(self, msg: PlantState) -> None:
         if self.error or msg.status != PlantState.STATUS_RUNNING:
             return
-        k = msg.step
-        if self.mode == 'lockstep':
-            if k < self.ctrl.k:
-                old = self.cache.get(k)
-                if old is not None:
-                    self.pub.publish(old)
-                return
-            if k > self.ctrl.k:
-                self.error = f'plant/state jumped to step {k}, expected {self.ctrl.k}'
-                self.get_logger().error(self.error)
-                return
-            ref = self.refs.pop(k, None)
-            if ref is None:
-                self.pending[k] = msg
-                return
-        else:
-            # the reference of this step (it runs half a period ahead), else the newest
-            ref = self.refs.get(k, self.latest_ref)
-            if ref is None:
-                return
+        verdict, got = self.sync.offer('state', msg.step, msg, self.ctrl.k)
+        if verdict == RESEND:
+            self.sync.answer_resend(msg.step, self.pub.publish)
+        elif verdict == JUMP:
+            self.error = f'plant/state jumped to step {msg.step}, expected {self.ctrl.k}'
+            self.get_logger().error(self.error)
+        elif verdict == READY:
+            self._compute(got)
+
+    def _compute(self, got: Dict[str, object]) -> None:
+        """Step k of the role from plant state k and reference k (or the newest, realtime)."""
+        msg, ref, k = got['state'], got['reference'], got['step']
+        if self.mode == 'realtime':
             self.ctrl.set_step(k)
         x = finite_vector(msg.x, self.sizes[0])
         y = finite_vector(msg.y, self.sizes[1])
@@ -128,8 +111,7 @@ class AdaptiveController(Node):
         cmd.names = self.names
         cmd.effort = float_array(np.asarray(v, dtype=float))
         self.pub.publish(cmd)
-        self.cache[k] = cmd
-        self.cache.pop(k - 20, None)
+        self.sync.sent(k, cmd)
         st = ControllerStatus()
         st.header = msg.header
         st.step = k

@@ -12,7 +12,6 @@ nothing changes and no event is recorded.
 from __future__ import annotations
 
 import math
-from typing import Dict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -27,6 +26,7 @@ from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, latched_qos, run_node,
                      scenario_from_parameters, stamp_from_ns, wall)
+from .driver import JUMP, READY, RESEND, StepSync
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
@@ -55,7 +55,7 @@ class FailureInjector(Node):
         self.create_service(InjectFailure, '~/inject', self._inject)
         self.create_service(ClearFailures, '~/clear', self._clear)
         self.create_service(ListActuators, '~/list', self._list)
-        self.cache: Dict[int, ActuatorCommand] = {}
+        self.sync = StepSync(self.mode, ('command',), trigger='command')
         self.event_ids = {}
         self.next_event_id = 1
         self.last_cmd_wall = None
@@ -79,18 +79,16 @@ class FailureInjector(Node):
     def _command(self, msg: ActuatorCommand) -> None:
         if self.error:
             return
-        if self.mode == 'lockstep':
-            if msg.step < self.layer.k:
-                old = self.cache.get(msg.step)
-                if old is not None:
-                    self.pub.publish(old)       # a resend: same answer, no new step
-                return
-            if msg.step > self.layer.k:
-                self.error = (f'actuators/command jumped to step {msg.step}, expected '
-                              f'{self.layer.k}')
-                self.get_logger().error(self.error)
-                return
-        elif msg.step < self.layer.k:
+        verdict, _ = self.sync.offer('command', msg.step, msg, self.layer.k)
+        if verdict == RESEND:
+            self.sync.answer_resend(msg.step, self.pub.publish)     # same answer, no new step
+            return
+        if verdict == JUMP:
+            self.error = (f'actuators/command jumped to step {msg.step}, expected '
+                          f'{self.layer.k}')
+            self.get_logger().error(self.error)
+            return
+        if verdict != READY:
             return
         v = finite_vector(msg.effort, self.N)
         if v is None:
@@ -124,8 +122,7 @@ class FailureInjector(Node):
         out.names = list(self.layer.names)
         out.effort = float_array(u)
         self.pub.publish(out)
-        self.cache[cmd.step] = out
-        self.cache.pop(cmd.step - 20, None)
+        self.sync.sent(cmd.step, out)
 
     def _publish_event(self, code: int, step: int) -> None:
         e = code if code >= 0 else -code - 1

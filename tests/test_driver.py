@@ -1,0 +1,60 @@
+"""The reactive nodes' step protocol (ftc_ros.nodes.driver.StepSync), without ROS."""
+from __future__ import annotations
+
+import pytest
+
+from ftc_ros.nodes.driver import JUMP, READY, RESEND, STALE, WAIT, StepSync
+
+
+def test_lockstep_waits_for_every_input_of_the_step_in_any_order():
+    s = StepSync('lockstep', ('state', 'reference'), trigger='state')
+    # references run ahead of the plant (a window): held until their step comes
+    assert s.offer('reference', 0, 'r0', 0) == (WAIT, None)
+    assert s.offer('reference', 1, 'r1', 0) == (WAIT, None)
+    assert s.offer('state', 0, 'x0', 0) == (READY, {'state': 'x0', 'reference': 'r0',
+                                                    'step': 0})
+    # state first, reference later
+    assert s.offer('state', 1, 'x1', 1) == (READY, {'state': 'x1', 'reference': 'r1',
+                                                    'step': 1})
+    assert s.offer('state', 2, 'x2', 2) == (WAIT, None)
+    assert s.offer('reference', 2, 'r2', 2)[0] == READY
+
+
+def test_lockstep_resend_gets_the_cached_answer_and_a_jump_is_an_error():
+    s = StepSync('lockstep', ('command',), trigger='command')
+    assert s.offer('command', 0, 'v0', 0)[0] == READY
+    s.sent(0, 'u0')
+    sent = []
+    assert s.offer('command', 0, 'v0', 1) == (RESEND, None)
+    assert s.answer_resend(0, sent.append) and sent == ['u0']
+    assert s.offer('command', 3, 'v3', 1) == (JUMP, None)
+    # a resent input of a step already done changes nothing
+    s2 = StepSync('lockstep', ('state', 'reference'), trigger='state')
+    assert s2.offer('reference', 0, 'r0', 1) == (WAIT, None)
+    assert s2.held['reference'] == {}
+
+
+def test_the_resend_cache_keeps_the_last_steps_only():
+    s = StepSync('lockstep', ('command',), trigger='command', keep=3)
+    for k in range(6):
+        s.sent(k, f'u{k}')
+    assert s.cached(5) == 'u5' and s.cached(3) == 'u3' and s.cached(2) is None
+    assert not s.answer_resend(0, lambda m: None)
+
+
+def test_realtime_drops_stale_triggers_and_holds_the_newest_other_input():
+    s = StepSync('realtime', ('state', 'reference'), trigger='state')
+    assert s.offer('state', 0, 'x0', 0) == (WAIT, None)          # no reference yet
+    s.offer('reference', 1, 'r1', 0)
+    s.offer('reference', 2, 'r2', 0)
+    # the reference of the state's own step when it came, else the newest (zero-order hold)
+    assert s.offer('state', 1, 'x1', 0)[1]['reference'] == 'r1'
+    assert s.offer('state', 5, 'x5', 2)[1] == {'state': 'x5', 'reference': 'r2', 'step': 5}
+    assert s.offer('state', 4, 'x4', 6) == (STALE, None)
+
+
+def test_bad_arguments_are_refused_by_name():
+    with pytest.raises(ValueError, match='graph.mode'):
+        StepSync('fast', ('a',), 'a')
+    with pytest.raises(ValueError, match='trigger'):
+        StepSync('lockstep', ('a',), 'b')
