@@ -2,7 +2,6 @@
 import csv
 import json
 import math
-import time
 
 import matplotlib.image
 import numpy as np
@@ -307,7 +306,7 @@ def test_many_actuators_close_failures_and_restore(tmp_path):
 
 
 def test_long_realtime_run(tmp_path):
-    """200 000 steps with timing data: every figure incl. timing.png, quickly."""
+    """200 000 steps with timing data: every figure incl. timing.png (its time: bench_report)."""
     rng = np.random.default_rng(1)
     k = 200_000
     lat = rng.lognormal(np.log(2e-4), 0.3, size=k)
@@ -318,9 +317,7 @@ def test_long_realtime_run(tmp_path):
               'watchdog': [{'t': 500.0, 'message': 'command stale'}]}
     res = make_result(k=k, timing=timing)
     res.mode = 'realtime'
-    t0 = time.process_time()         # CPU time: robust to a busy machine
     m = report.write_report(res, tmp_path)
-    assert time.process_time() - t0 < 12.0
     assert m['figures'] == list(report.FIGURES)
     for name in m['figures']:
         _check_png(tmp_path / name)
