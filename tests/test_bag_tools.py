@@ -1,4 +1,4 @@
-"""Live recording, replay, repair, controller-in-the-loop and reports of bags (issue 5).
+"""Live recording, replay, repair, controller-in-the-loop and reports of bags.
 
 Bags from offline, lockstep and realtime runs are read back by two independent
 readers (rosbags; mcap + mcap_ros2), every message decoded and the counts

@@ -203,7 +203,7 @@ def lockstep_run(system, scn, tmp_path_factory):
 
 
 def test_lockstep_graph_is_bit_identical_to_offline(system, lockstep_run):
-    from ftc_ros.launch import result_from_bag
+    from ftc_ros.bag import result_from_bag
     from ftc_ros.scenario import load_scenario
     s = load_scenario(SCENARIO, LOCKSTEP_SETS)
     graph = result_from_bag(lockstep_run / 'bag', s, 'lockstep')
@@ -224,6 +224,19 @@ def test_report_of_the_lockstep_bag_writes_figures(lockstep_run, tmp_path):
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['system'] == NAME and metrics['mode'] == 'lockstep'
     assert metrics['status'] == 'ok' and metrics['verdict']['bounded']
+
+
+def test_replay_and_controller_in_the_loop_on_the_lockstep_bag(lockstep_run):
+    """`ftc-ros replay` plays the example's bag; `bag check-controller` re-runs its controller."""
+    bag_dir = lockstep_run / 'bag'
+    proc = ftc_ros('replay', bag_dir, '--topics', 'plant/state', '--rate', '8')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'replayed 2001 messages on 1 topics' in proc.stdout, proc.stdout
+    proc = ftc_ros('bag', 'check-controller', bag_dir)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    # a changed gain gives other commands after the failure: the check must see it
+    proc = ftc_ros('bag', 'check-controller', bag_dir, '--set', 'controller.gamma_x=20.0')
+    assert proc.returncode == 1, proc.stdout + proc.stderr
 
 
 # -- (e) realtime ---------------------------------------------------------------------------

@@ -190,6 +190,14 @@ class System:
         """Lengths of the signals between roles: x, y, y_dot, r, y_m, y_m_dot, y_m_ddot."""
         raise NotImplementedError
 
+    def signal_names(self, scn) -> Dict[str, List[str]]:
+        """Names of the measured signals: x (states), y (outputs), v and u (actuators).
+
+        The estimate groups are named by the controller role (``estimate_names``).
+        """
+        act = list(scn.actuator_names)
+        return {'x': list(scn.state_names), 'y': list(scn.output_names), 'v': act, 'u': act}
+
     # -- offline, checks, report -------------------------------------------------------------
     def run_offline(self, scn, kind: Optional[str] = None, duration: Optional[float] = None):
         """The closed loop offline (deterministic, compiled): a RunResult."""
