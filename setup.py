@@ -12,6 +12,7 @@ NODES = [
     'reference_model = ftc_ros.nodes.reference_model:main',
     'bag_recorder = ftc_ros.nodes.bag_recorder:main',
     'bag_player = ftc_ros.nodes.bag_player:main',
+    'graph_container = ftc_ros.nodes.container:main',
     'ftc-ros = ftc_ros.cli:main',
 ]
 

@@ -2,9 +2,12 @@
 
     python bench/bench_graph.py [--lockstep-steps N] [--lockstep-dt S] [--rates HZ,...]
                                 [--rt-seconds S] [--repeat N] [--executor events|single]
-                                [--no-lockstep] [--no-realtime] [--keep DIR]
+                                [--compose off|on|both] [--no-lockstep] [--no-realtime]
+                                [--keep DIR]
 
-Runs ``config/kamali2017.yaml`` through the five node processes with
+Runs ``config/kamali2017.yaml`` through the five node processes and, in turn,
+through the composed graph (``--compose``: plant, injector, controller and
+reference in one ``graph_container`` process, the recorder in its own) with
 :func:`ftc_ros.launch.run_graph` (no baselines), each run in its own temporary
 directory and ROS domain, and prints:
 
@@ -95,17 +98,24 @@ class CpuMonitor(threading.Thread):
         self.self_at_start: Optional[float] = None
         self.self_at_end: Optional[float] = None
         self.t_start: Optional[float] = None
+        self.plant_pid: Optional[int] = None
         self.stop_flag = threading.Event()
 
     def run(self) -> None:
         pids_file = self.out / 'pids.json'
-        log = self.out / 'logs' / 'plant_sim.log'
+        logs = [self.out / 'logs' / 'plant_sim.log', self.out / 'logs' / 'graph_container.log']
         while not self.stop_flag.is_set() and not self.pids:
             if pids_file.exists():
                 try:
-                    self.pids = json.loads(pids_file.read_text())
+                    by_node = json.loads(pids_file.read_text())
                 except ValueError:
-                    pass
+                    continue
+                # one entry per process: the nodes a container runs share its line
+                by_pid: Dict[int, List[str]] = {}
+                for name, pid in by_node.items():
+                    by_pid.setdefault(pid, []).append(name)
+                self.pids = {'+'.join(names): pid for pid, names in by_pid.items()}
+                self.plant_pid = by_node.get('plant_sim')
             time.sleep(0.02)
         while not self.stop_flag.is_set():
             alive = 0
@@ -115,16 +125,18 @@ class CpuMonitor(threading.Thread):
                     self.last[name] = c
                     alive += 1
             if self.t_start is None:
-                try:
-                    started = bool(_START_LINE.search(log.read_text()))
-                except OSError:
-                    started = False
+                started = False
+                for log in logs:
+                    try:
+                        started = started or bool(_START_LINE.search(log.read_text()))
+                    except OSError:
+                        pass
                 if started:
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
                     self.self_at_start = time.process_time()
             if self.t_start is not None and self.self_at_end is None and \
-                    proc_cpu(self.pids.get('plant_sim')) is None:
+                    proc_cpu(self.plant_pid) is None:
                 self.self_at_end = time.process_time()    # the plant has ended the run
             if alive == 0:
                 break
@@ -146,7 +158,8 @@ def _domain(i: int) -> int:
     return 1 + (os.getpid() * 13 + i * 7) % 101
 
 
-def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path]) -> dict:
+def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path],
+             compose: bool = False) -> dict:
     """One run_graph call in a temporary directory; the figures of the run."""
     scn = load_scenario(KAMALI, sets)
     ctx = tempfile.TemporaryDirectory(prefix='bench_graph_') if keep is None else None
@@ -158,11 +171,13 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     c0 = cpu_counters()
     mon.start()
     try:
-        metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False)
+        metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False,
+                            compose=compose)
     finally:
         mon.stop_flag.set()
         mon.join(2.0)
-    fig = {'label': label, 'mode': mode, 'dt': scn.dt, 'load_before': la0,
+    fig = {'label': label + (' composed' if compose else ''), 'mode': mode, 'dt': scn.dt,
+           'compose': compose, 'load_before': la0,
            'load_after': loadavg(), 'status': metrics.get('status'),
            'message': metrics.get('message', ''), 'run': metrics['run'], 'cpu': mon.table(),
            'wall_run': metrics['run']['wall_s_run'], 'steal': steal_share(c0, cpu_counters())}
@@ -218,7 +233,7 @@ def _cpu_lines(fig: dict) -> List[str]:
 
 def print_lockstep(fig: dict) -> None:
     r = fig['run']
-    print(f'lockstep dt {fig["dt"]:g} s: {r["steps"]} steps in {r["wall_s_run"]:.2f} s = '
+    print(f'{fig["label"]} dt {fig["dt"]:g} s: {r["steps"]} steps in {r["wall_s_run"]:.2f} s = '
           f'{r["steps_per_s"]:.0f} steps/s   status {fig["status"]}   '
           f'load {fig["load_before"]} -> {fig["load_after"]}, steal {100 * fig["steal"]:.1f} %')
     _priority_line(fig)
@@ -237,7 +252,8 @@ def print_realtime(fig: dict) -> None:
     hz = 1.0 / fig['dt']
     lat = fig.get('latency_ms', (np.nan,) * 3)
     per = fig.get('period_ms', (np.nan,) * 4)
-    print(f'realtime {hz:5.0f} Hz: {fig.get("steps", 0)} steps, missed '
+    tag = ' composed' if fig['compose'] else ''
+    print(f'realtime {hz:5.0f} Hz{tag}: {fig.get("steps", 0)} steps, missed '
           f'{fig.get("missed", 0)} ({100 * fig.get("missed_fraction", np.nan):.2f} %), '
           f'latency median/p99/max {lat[0]:.3f}/{lat[1]:.3f}/{lat[2]:.1f} ms '
           f'({fig.get("latency_n", 0)} samples), status {fig["status"]}, '
@@ -268,6 +284,9 @@ def main(argv=None) -> int:
     ap.add_argument('--priority', choices=['off', 'nice', 'fifo'], default=None,
                     help='FTC_ROS_PRIORITY of the runs: raise the control chain (plant, '
                          'controller, injector) once the nodes are ready (default: as set)')
+    ap.add_argument('--compose', choices=['off', 'on', 'both'], default='both',
+                    help='five processes (off), the four nodes in one graph_container (on), '
+                         'or each in turn (both, default: the ratio of the same bench run)')
     ap.add_argument('--no-lockstep', action='store_true')
     ap.add_argument('--no-realtime', action='store_true')
     ap.add_argument('--keep', type=Path, default=None, help='keep the runs under DIR')
@@ -287,29 +306,40 @@ def main(argv=None) -> int:
         dur = args.lockstep_steps * args.lockstep_dt
         sets = [f'scenario.dt={args.lockstep_dt}', f'scenario.duration={dur}',
                 f'failures.times=[{0.3 * dur:g}, {0.6 * dur:g}]']
+        composes = {'off': [False], 'on': [True], 'both': [False, True]}[args.compose]
         for _ in range(args.repeat):
-            fig = run_once('lockstep', sets, 'lockstep', i, args.keep)
-            i += 1
-            print_lockstep(fig)
-            lock.append(fig)
+            for compose in composes:
+                fig = run_once('lockstep', sets, 'lockstep', i, args.keep, compose)
+                i += 1
+                print_lockstep(fig)
+                lock.append(fig)
     if not args.no_realtime:
         dur = args.rt_seconds
         for hz in [float(h) for h in args.rates.split(',') if h.strip()]:
             sets = [f'scenario.dt={1.0 / hz:g}', f'scenario.duration={dur}',
                     f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
-            fig = run_once(f'rt{hz:g}', sets, 'realtime', i, args.keep)
-            i += 1
-            print_realtime(fig)
-            rts.append(fig)
+            for compose in {'off': [False], 'on': [True], 'both': [False, True]}[args.compose]:
+                fig = run_once(f'rt{hz:g}', sets, 'realtime', i, args.keep, compose)
+                i += 1
+                print_realtime(fig)
+                rts.append(fig)
     print('floors:')
-    if lock:
-        best = max(f['run']['steps_per_s'] for f in lock)
-        print(f'  lockstep >= {FLOOR_LOCKSTEP:.0f} steps/s: {best:.0f} '
-              f'({"met" if best >= FLOOR_LOCKSTEP else "MISSED"})')
+    for compose in (False, True):
+        runs = [f for f in lock if f['compose'] == compose]
+        if runs:
+            best = max(f['run']['steps_per_s'] for f in runs)
+            print(f'  lockstep{" composed" if compose else ""} >= {FLOOR_LOCKSTEP:.0f} '
+                  f'steps/s: {best:.0f} ({"met" if best >= FLOOR_LOCKSTEP else "MISSED"})')
+    multi = [f['run']['steps_per_s'] for f in lock if not f['compose']]
+    comp = [f['run']['steps_per_s'] for f in lock if f['compose']]
+    if multi and comp:
+        print(f'  composed / five processes (medians, this bench run): '
+              f'{np.median(comp) / np.median(multi):.2f} x')
     for f in rts:
         if abs(1.0 / f['dt'] - 200.0) < 1e-6 and 'missed_fraction' in f:
             mf = f['missed_fraction']
-            print(f'  realtime 200 Hz missed <= {100 * FLOOR_MISSED_200HZ:.0f} %: '
+            print(f'  realtime 200 Hz{" composed" if f["compose"] else ""} missed <= '
+                  f'{100 * FLOOR_MISSED_200HZ:.0f} %: '
                   f'{100 * mf:.2f} % ({"met" if mf <= FLOOR_MISSED_200HZ else "MISSED"})')
     print(f'load at the end {loadavg()}')
     return 0

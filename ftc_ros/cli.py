@@ -1,7 +1,7 @@
 """The ``ftc-ros`` command line (design.md, "The command line").
 
     ftc-ros run SCENARIO.yaml [--mode offline|lockstep|realtime] [--duration S] [--out DIR]
-                              [--set KEY=VALUE ...] [--force] [--no-baselines]
+                              [--set KEY=VALUE ...] [--force] [--no-baselines] [--compose]
     ftc-ros check SCENARIO.yaml [--set KEY=VALUE ...]
     ftc-ros inject --actuator NAME --mode stuck|lock|float|hardover|loe [--value V] [--at T]
                    [--duration S] [--force]
@@ -65,6 +65,10 @@ def cmd_check(args) -> int:
 
 def cmd_run(args) -> int:
     """Run a scenario offline, or through the node graph (lockstep / realtime)."""
+    if args.compose and args.mode == 'offline':
+        print('ftc-ros run: --compose: expected --mode lockstep or realtime (offline runs no '
+              'nodes)', file=sys.stderr)
+        return EXIT_USAGE
     scn = _load(args.scenario, args.set)
     from .systems import system_of
     rep = system_of(scn).check(scn)
@@ -84,7 +88,8 @@ def cmd_run(args) -> int:
     else:
         from .launch import run_graph
         metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
-                            inject=args.inject_at, baselines=not args.no_baselines)
+                            inject=args.inject_at, baselines=not args.no_baselines,
+                            compose=args.compose)
     from .report import summary_text
     print(summary_text(metrics))
     print(f'bag:    {out / "bag"}\nreport: {out / "report"}')
@@ -161,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the graph (default: own)')
     r.add_argument('--inject-at', type=float, action='append', metavar='T',
                    help="graph modes: send the schedule's failure at T through the service")
+    r.add_argument('--compose', action='store_true',
+                   help='graph modes: plant, injector, controller and reference in one process '
+                        '(graph_container), the recorder in its own')
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser('check', help="validate a scenario and the papers' assumptions")

@@ -50,6 +50,22 @@ FIFO_PRIORITY = 10
 
 NODES = ['bag_recorder', 'plant_sim', 'failure_injector', 'adaptive_controller',
          'reference_model']
+#: the executable that runs several nodes in one process (``--compose``)
+CONTAINER = 'graph_container'
+
+
+def scoped_args(node: str, args: Sequence[str]) -> List[str]:
+    """``-p name:=v`` / ``-r a:=b`` made node-scoped (``-p node:name:=v``) for a container."""
+    out, i = [], 0
+    args = list(args)
+    while i < len(args):
+        if args[i] in ('-p', '--param', '-r', '--remap') and i + 1 < len(args):
+            out += [args[i], f'{node}:{args[i + 1]}']
+            i += 2
+        else:
+            out.append(args[i])
+            i += 1
+    return out
 
 
 class GraphError(RuntimeError):
@@ -83,27 +99,51 @@ class Graph:
     """The running node processes of one run."""
 
     def __init__(self, params_file: Path, out: Path, mode: str, domain_id: int,
-                 bag_path: Path, extra: Optional[Dict[str, List[str]]] = None):
+                 bag_path: Path, extra: Optional[Dict[str, List[str]]] = None,
+                 compose: bool = False):
         self.procs: Dict[str, subprocess.Popen] = {}
         self.logs: Dict[str, Path] = {}
+        #: node name -> the process it runs in (a process of its own, or the container)
+        self.proc_of: Dict[str, str] = {}
         self.env = graph_env(domain_id)
         (out / 'logs').mkdir(parents=True, exist_ok=True)
-        for name in NODES:
-            args = [executable(name), '--ros-args', '--params-file', str(params_file),
-                    '-p', f'graph.mode:={mode}']
-            if name == 'bag_recorder':
-                args += ['-p', f'bag.path:={bag_path}', '-p',
-                         f'bag.stamp_time:={"true" if mode == "lockstep" else "false"}',
-                         '-p', f'bag.scenario_file:={params_file}']
-            else:
-                args += ['-p', 'graph.wait_for_start:=true']
-            args += (extra or {}).get(name, [])
-            log = out / 'logs' / f'{name}.log'
-            self.logs[name] = log
-            self.procs[name] = subprocess.Popen(args, env=self.env, stdout=open(log, 'w'),
-                                                stderr=subprocess.STDOUT,
-                                                start_new_session=True)
-        (out / 'pids.json').write_text(json.dumps({n: p.pid for n, p in self.procs.items()}))
+        extra = extra or {}
+        common = ['--params-file', str(params_file), '-p', f'graph.mode:={mode}']
+        recorder = ['-p', f'bag.path:={bag_path}', '-p',
+                    f'bag.stamp_time:={"true" if mode == "lockstep" else "false"}',
+                    '-p', f'bag.scenario_file:={params_file}']
+        if compose:
+            # the four nodes in one process; the recorder stays apart (it is stopped last)
+            inner = [n for n in NODES if n != 'bag_recorder']
+            args = [executable(CONTAINER), '--nodes', ','.join(inner), '--ros-args', *common,
+                    '-p', 'graph.wait_for_start:=true']
+            for name in inner:          # node-scoped: rcl applies a plain -p to every node
+                args += scoped_args(name, extra.get(name, []))
+            self._start(CONTAINER, args, out)
+            self.proc_of.update({n: CONTAINER for n in inner})
+            self._start('bag_recorder', [executable('bag_recorder'), '--ros-args', *common,
+                                         *recorder, *extra.get('bag_recorder', [])], out)
+            self.proc_of['bag_recorder'] = 'bag_recorder'
+        else:
+            for name in NODES:
+                args = [executable(name), '--ros-args', *common]
+                args += (recorder if name == 'bag_recorder' else
+                         ['-p', 'graph.wait_for_start:=true'])
+                args += extra.get(name, [])
+                self._start(name, args, out)
+                self.proc_of[name] = name
+        (out / 'pids.json').write_text(json.dumps({n: self.procs[p].pid
+                                                   for n, p in self.proc_of.items()}))
+
+    def _start(self, name: str, args: List[str], out: Path) -> None:
+        log = out / 'logs' / f'{name}.log'
+        self.logs[name] = log
+        self.procs[name] = subprocess.Popen(args, env=self.env, stdout=open(log, 'w'),
+                                            stderr=subprocess.STDOUT, start_new_session=True)
+
+    def proc(self, node: str) -> subprocess.Popen:
+        """The process a node runs in."""
+        return self.procs[self.proc_of[node]]
 
     def raise_priority(self, how: str) -> Dict[str, str]:
         """Put the control chain (CHAIN) above other processes (see PRIORITIES).
@@ -112,7 +152,7 @@ class Graph:
         CAP_SYS_NICE; without it nothing changes).
         """
         done = {}
-        for name in CHAIN:
+        for name in dict.fromkeys(self.proc_of[n] for n in CHAIN):
             pid = self.procs[name].pid
             try:
                 tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
@@ -135,13 +175,14 @@ class Graph:
         return done
 
     def dead(self) -> List[str]:
-        """Names of node processes that have exited."""
-        return [n for n, p in self.procs.items() if p.poll() is not None]
+        """Names of the nodes whose process has exited."""
+        return [n for n, p in self.proc_of.items() if self.procs[p].poll() is not None]
 
     def log_tail(self, name: str, lines: int = 15) -> str:
-        """The last lines of a node's log."""
+        """The last lines of the log of a node's process."""
         try:
-            return '\n'.join(self.logs[name].read_text().splitlines()[-lines:])
+            return '\n'.join(self.logs[self.proc_of.get(name, name)].read_text()
+                             .splitlines()[-lines:])
         except OSError:
             return ''
 
@@ -153,9 +194,10 @@ class Graph:
         get SIGTERM, take what is queued, and close the bag.
         """
         codes: Dict[str, int] = {}
-        nodes = [n for n in NODES if n != 'bag_recorder']
-        self._stop_group(nodes, signal.SIGINT, timeout, codes)
-        self._stop_group(['bag_recorder'], signal.SIGTERM, timeout + 30.0, codes)
+        rec = self.proc_of['bag_recorder']
+        others = [p for p in self.procs if p != rec]
+        self._stop_group(others, signal.SIGINT, timeout, codes)
+        self._stop_group([rec], signal.SIGTERM, timeout + 30.0, codes)
         return codes
 
     def _stop_group(self, names, sig, timeout: float, codes: Dict[str, int]) -> None:
@@ -206,8 +248,13 @@ def _schedule_params(scn, keep) -> Dict[str, object]:
 
 def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] = None,
               inject: Optional[Sequence[float]] = None, baselines: bool = True,
-              wall_limit: Optional[float] = None, priority: Optional[str] = None) -> dict:
-    """Run the scenario through the node graph; bag in out/bag, report in out/report."""
+              wall_limit: Optional[float] = None, priority: Optional[str] = None,
+              compose: bool = False) -> dict:
+    """Run the scenario through the node graph; bag in out/bag, report in out/report.
+
+    ``compose``: plant, injector, controller and reference in one process
+    (``graph_container``), the recorder in its own.
+    """
     import rclpy
     from ftc_msgs.msg import ControllerStatus, PlantState
     from ftc_msgs.srv import InjectFailure
@@ -237,7 +284,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     # same kernels side by side (17 s for one system here, minutes on a loaded 2-core box).
     from .systems import system_of
     system_of(scn).warm_up(scn)
-    graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra)
+    graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra, compose=compose)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx, domain_id=domain_id)
@@ -315,7 +362,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                     if d in ('adaptive_controller', 'reference_model', 'failure_injector'):
                         tolerated.add(d)
                         message = message or f'{d} died during the run (exit code ' \
-                                             f'{graph.procs[d].returncode}); watchdogs engaged'
+                                             f'{graph.proc(d).returncode}); watchdogs engaged'
                 dead = [d for d in dead if d not in tolerated]
             if dead and state['end'] is None:
                 poll(0.5)
@@ -340,10 +387,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         t_run = time.monotonic() - t_matched
         if state['end'] is not None:
             # the plant ends itself after publishing its last state: let it go first
-            try:
-                graph.procs['plant_sim'].wait(5.0)
-            except subprocess.TimeoutExpired:
-                pass
+            if graph.proc_of['plant_sim'] == 'plant_sim':     # (a container goes on spinning)
+                try:
+                    graph.proc('plant_sim').wait(5.0)
+                except subprocess.TimeoutExpired:
+                    pass
     finally:
         codes = graph.stop()
         node.destroy_node()
@@ -361,7 +409,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     base = run_baselines(scn) if baselines else {}
     metrics = write_report(res, out / 'report', baselines=base or None,
                            thresholds={'recovery': scn.recovery_threshold})
-    run_info = {'mode': mode, 'domain_id': domain_id, 'exit_codes': codes,
+    run_info = {'mode': mode, 'composed': bool(compose), 'domain_id': domain_id,
+                'exit_codes': codes,
                 'wall_s_total': wall_total, 'wall_s_run': t_run,
                 'steps': int(res.steps), 'steps_per_s': res.steps / max(t_run, 1e-9),
                 'injected_by_service': injected}

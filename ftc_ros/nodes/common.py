@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 import time
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import rclpy
@@ -322,21 +322,34 @@ def make_executor():
 
 
 def run_node(factory: Callable[[], Node], argv=None) -> int:
-    """Rclpy main loop: build the node, spin, exit 0 on SIGINT/SIGTERM without a traceback.
+    """Rclpy main loop of one node: build it, spin, exit 0 on SIGINT/SIGTERM (no traceback).
 
     A parameter or scenario error is logged and ends the process with code 2
     before the node has created its publishers (the factory raises first).
+    """
+    return run_nodes([factory], argv, doc=factory.__doc__)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[str] = None,
+              usage: str = '<exe>') -> int:
+    """Rclpy main loop of one or more nodes in one process and one executor.
+
+    The nodes are built in order (a parameter or scenario error is logged and ends
+    the process with code 2; the nodes built so far are destroyed, none has
+    started), spun together until every node that can finish has finished (the
+    plant at the end of a run; the others never: they run until SIGINT/SIGTERM),
+    then each lingers, drains and shuts down as it would alone.
     """
     from ..scenario import ScenarioError
     from ..systems import UnknownSystem
     args = sys.argv if argv is None else argv
     if any(a in ('-h', '--help') for a in args[1:]) and '--ros-args' not in args:
-        print(factory.__doc__ or 'ftc_ros node')
-        print('\nUsage: ros2 run ftc_ros <exe> --ros-args --params-file SCENARIO.yaml '
+        print(doc or 'ftc_ros node')
+        print(f'\nUsage: ros2 run ftc_ros {usage} --ros-args --params-file SCENARIO.yaml '
               '[-p name:=value ...]')
         return 0
     rclpy.init(args=args)
-    node = None
+    nodes: List[Node] = []
     code = 0
 
     def _term(signum, frame):  # noqa: ARG001 - signal handler signature
@@ -346,7 +359,8 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
     executor = make_executor()
     try:
         try:
-            node = factory()
+            for factory in factories:
+                nodes.append(factory())
         except (ParamsError, ScenarioError, UnknownSystem) as exc:
             rclpy.logging.get_logger('ftc_ros').fatal(f'bad parameters: {exc}')
             return_code = 2
@@ -354,25 +368,30 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
         except Exception:
             if rclpy.ok():
                 raise
-            # SIGINT/SIGTERM arrived while the node was being built: a clean exit
+            # SIGINT/SIGTERM arrived while a node was being built: a clean exit
             return_code = 0
             raise _StartupFailed() from None
-        executor.add_node(node)
-        while rclpy.ok() and not getattr(node, 'finished', False):
+        for node in nodes:
+            executor.add_node(node)
+        # a process ends by itself only when every node in it can finish (the plant alone)
+        can_end = all(hasattr(n, 'finished') for n in nodes)
+        while rclpy.ok() and not (can_end and all(n.finished for n in nodes)):
             executor.spin_once(timeout_sec=0.1)
-        if hasattr(node, 'linger'):
-            node.linger(executor)
+        for node in nodes:
+            if hasattr(node, 'linger'):
+                node.linger(executor)
     except _StartupFailed:
         code = return_code
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
-        if node is not None and hasattr(node, 'drain') and rclpy.ok():
-            try:
-                node.drain(executor)
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
+        for node in nodes:
+            if hasattr(node, 'drain') and rclpy.ok():
+                try:
+                    node.drain(executor)
+                except (KeyboardInterrupt, ExternalShutdownException):
+                    pass
     finally:
-        if node is not None:
+        for node in nodes:
             try:
                 if hasattr(node, 'on_shutdown'):
                     node.on_shutdown()
