@@ -6,7 +6,8 @@ initialises rclpy with the Kamali scenario as its params file and builds the
 node (parameters declared and validated, its role built, kernels loaded from
 numba's on-disk cache), and prints the median wall time of that (three tries,
 the cache warm) and of the whole process. It also prints the offline engine's
-µs per step on the 200 s scenario at dt = 1e-3. Every figure is measured for
+µs per step on the 200 s scenario at dt = 1e-3 (best of 3 runs in each of
+``--tries`` alternating processes). Every figure is measured for
 this working tree and, in the same run, for a baseline revision checked out
 into a temporary git worktree (``--baseline REV``, default the commit before
 the System interface: ``e69cc98``), so the ratio is taken on the same machine
@@ -93,8 +94,12 @@ def measure(trees: dict, tries: int) -> dict:
             out[name][exe] = {'build_s': statistics.median(r[0]['build_s'] for r in rs),
                               'import_s': statistics.median(r[0]['import_s'] for r in rs),
                               'process_s': statistics.median(r[1] for r in rs)}
-    for name, tree in trees.items():
-        out[name]['engine'] = run_snippet(tree, ENGINE_SNIPPET.format(cfg=str(CFG)))[0]
+    eng = {name: [] for name in trees}
+    for _ in range(tries):                      # alternating: the machine's load hits both
+        for name, tree in trees.items():
+            eng[name].append(run_snippet(tree, ENGINE_SNIPPET.format(cfg=str(CFG)))[0])
+    for name, rows in eng.items():
+        out[name]['engine'] = min(rows, key=lambda r: r['us_per_step'])
     return out
 
 
@@ -122,7 +127,7 @@ def main() -> int:
                          for k in ('build_s', 'import_s', 'process_s'))
         print(f'  {exe:22s} {cells}')
     be, ce = b['engine']['us_per_step'], c['engine']['us_per_step']
-    print(f'engine (200 s at dt = 1e-3, best of 3): {be:.2f} -> {ce:.2f} us/step '
+    print(f'engine (200 s at dt = 1e-3, best of {3 * args.tries}): {be:.2f} -> {ce:.2f} us/step '
           f'(ratio {ce / be:.2f})')
     return 0
 

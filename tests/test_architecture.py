@@ -62,6 +62,12 @@ def test_registry_lists_the_shipped_systems():
         assert list(sysobj.schema['scenario.system'].choices) == [name]
 
 
+def test_the_entry_point_scan_finds_what_importlib_metadata_finds():
+    from importlib import metadata
+    want = {ep.name: ep.value for ep in metadata.entry_points(group=systems.ENTRY_POINT_GROUP)}
+    assert systems._entry_points() == want
+
+
 def test_no_system_is_named_outside_its_folder():
     words = system_words()
     assert words, 'no registered system'

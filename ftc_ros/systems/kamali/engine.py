@@ -24,7 +24,8 @@ from ...core.actuators import ActuatorLayer, actuator_step, build_actuator_layer
 from ...core.blocks import drive_blocks, failure_records, log_actuation
 from .controller import KamaliController, kamali_step, nominal_matching
 from ...core.jit import njit
-from .plant import DelayPlant, delay_plant_step, linear_output
+from .plant import (DelayPlant, delay_plant_step, delay_vector, disturbance_vector,
+                    linear_output, make_plant)
 from .reference import ReferenceModel, reference_step
 from ...core.result import STATUS_DIVERGED, STATUS_OK, RunResult
 from ...core.signals import SignalTable
@@ -111,19 +112,6 @@ class KamaliParts:
     matching_residual: Optional[float] = None
 
 
-def delay_vector(scn):
-    """d(t) as a one-component vector signal (the plant's delay table)."""
-    from ...core.expr import VectorSignal
-    return VectorSignal([scn.delay.text])
-
-
-def disturbance_vector(scn):
-    """f(t), at least one component wide (a zero-width table still needs a column)."""
-    from ...core.expr import VectorSignal
-    # a zero-width disturbance still needs a (rows, 0) table; use one dummy channel
-    return scn.disturbance if scn.disturbance.size else VectorSignal(['0'])
-
-
 def make_controller(scn, kind: Optional[str] = None):
     """The controller of a scenario (kind: adaptive, frozen or fixed; default from the file)."""
     kind = kind or scn.kind
@@ -147,12 +135,6 @@ def nominal_input_matrix(scn, eff=None, failed=None) -> np.ndarray:
         k = 1.0 if eff is None else eff[j]
         Ba[:, scn.groups[j]] += k * scn.B[:, j]
     return Ba
-
-
-def make_plant(scn) -> DelayPlant:
-    """The delay plant of eq. (1) at step 0."""
-    return DelayPlant(scn.A, scn.Ad, scn.B, scn.Bf if scn.Bf.shape[1] else np.zeros((scn.n, 1)),
-                      scn.C, scn.x0, scn.x_hist, scn.dt_ns, scn.delay_max, scn.bound)
 
 
 def build_system(scn, kind: Optional[str] = None) -> KamaliParts:

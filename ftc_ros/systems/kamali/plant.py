@@ -24,6 +24,7 @@ from collections import namedtuple
 
 import numpy as np
 
+from ...core.expr import VectorSignal
 from ...core.jit import njit
 
 STATUS_OK = 0
@@ -200,3 +201,20 @@ class DelayPlant:
                                        np.asarray(u, dtype=float), d3, f3)
         self.k += 1
         return self.status
+
+
+def make_plant(scn) -> DelayPlant:
+    """The delay plant of eq. (1) at step 0."""
+    return DelayPlant(scn.A, scn.Ad, scn.B, scn.Bf if scn.Bf.shape[1] else np.zeros((scn.n, 1)),
+                      scn.C, scn.x0, scn.x_hist, scn.dt_ns, scn.delay_max, scn.bound)
+
+
+def delay_vector(scn):
+    """d(t) as a one-component vector signal (the plant's delay table)."""
+    return VectorSignal([scn.delay.text])
+
+
+def disturbance_vector(scn):
+    """f(t), at least one component wide (a zero-width table still needs a column)."""
+    # a zero-width disturbance still needs a (rows, 0) table; use one dummy channel
+    return scn.disturbance if scn.disturbance.size else VectorSignal(['0'])

@@ -13,8 +13,7 @@ import numpy as np
 
 from ...core.signals import SignalTable
 from ...core.system import StateArrays
-from .engine import make_controller, make_plant, theta_norms
-from .plant import STATUS_TEXT, linear_output
+from .plant import STATUS_TEXT, delay_vector, disturbance_vector, linear_output, make_plant
 from .reference import ReferenceModel
 
 
@@ -27,7 +26,6 @@ class KamaliPlantRole(StateArrays):
     SCALARS = ('p.k', 'p.status')
 
     def __init__(self, scn):
-        from .engine import delay_vector, disturbance_vector
         self.p = make_plant(scn)
         self.dtab = SignalTable(delay_vector(scn), scn.dt_ns)
         self.ftab = SignalTable(disturbance_vector(scn), scn.dt_ns)
@@ -85,6 +83,9 @@ class KamaliControllerRole(StateArrays):
     SCALARS = ('c.k',)
 
     def __init__(self, scn, kind=None):
+        # the controller's modules (and scipy) are imported by the node that runs it only
+        from .engine import make_controller, theta_norms
+        self._theta_norms = theta_norms
         self.c, _ = make_controller(scn, kind)
         self.kind = self.c.kind
         self.estimate_names = self.c.estimate_names
@@ -108,7 +109,7 @@ class KamaliControllerRole(StateArrays):
 
     def estimate_norms(self) -> np.ndarray:
         """Norms of the estimate groups (after the last step)."""
-        theta_norms(self.c.theta, self.c.offs, self.c.integ, self._norms)
+        self._theta_norms(self.c.theta, self.c.offs, self.c.integ, self._norms)
         return self._norms.copy()
 
     @property
