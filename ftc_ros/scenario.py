@@ -53,6 +53,7 @@ class ScenarioError(ValueError):
 
 
 def parse_signal(expr: str, key: str, file: str) -> Signal:
+    """A signal of time from the expression of ``key`` (a ScenarioError naming it otherwise)."""
     try:
         return Signal(expr)
     except ExprError as exc:
@@ -93,6 +94,46 @@ def load_with(path, overrides: Optional[Sequence[str]], schema, build):
     return build(params, path, Path(path).read_text())
 
 
+#: actuator limit when the file gives none
+BIG = 1.0e9
+
+
+def scenario_dt_ns(p: Dict[str, object], file: str) -> int:
+    """``scenario.dt`` as integer nanoseconds (a ScenarioError naming the key otherwise)."""
+    from .core.timebase import dt_to_ns
+    try:
+        return dt_to_ns(p['scenario.dt'])
+    except ValueError as exc:
+        raise ScenarioError(f'{file}: scenario.{exc}')
+
+
+def parse_actuators(p: Dict[str, object], file: str, N: int, M: int):
+    """(names, groups, lower, upper) of the ``actuators.*`` keys, checked.
+
+    Names unique; every group index in 0..M-1 and every group with at least one
+    actuator; lower limits below upper limits (default -BIG, BIG). ``N`` is the
+    number of actuators the system's schema sized the lists with.
+    """
+    import numpy as np
+    names = list(p['actuators.names'])
+    if len(set(names)) != len(names):
+        raise ScenarioError(f'{file}: actuators.names: expected unique names, found {names}')
+    groups = np.asarray(p['actuators.groups'], dtype=np.int64)
+    if groups.max() >= M:
+        raise ScenarioError(f'{file}: actuators.groups: expected group indices 0..{M - 1}, '
+                            f'found {groups.tolist()}')
+    missing = sorted(set(range(M)) - set(groups.tolist()))
+    if missing:
+        raise ScenarioError(f'{file}: actuators.groups: expected every group 0..{M - 1} to have '
+                            f'an actuator, found none in {missing}')
+    lower = np.asarray(p['actuators.lower_limits'] or [-BIG] * N, dtype=float)
+    upper = np.asarray(p['actuators.upper_limits'] or [BIG] * N, dtype=float)
+    if np.any(lower >= upper):
+        raise ScenarioError(f'{file}: actuators.lower_limits: expected below upper_limits, '
+                            f'found {lower.tolist()} vs {upper.tolist()}')
+    return names, groups, lower, upper
+
+
 def load_scenario(path, overrides: Optional[Sequence[str]] = None):
     """Read, validate and build a scenario file of any registered system.
 
@@ -126,6 +167,7 @@ def common_schema(system_name: str) -> Dict[str, Field]:
     }
 
 
-__all__ = ['FAILURE_SCHEMA', 'ScenarioError', 'ParamsError', 'build_scenario', 'common_schema',
-           'load_scenario', 'load_with', 'parse_failures']
+__all__ = ['BIG', 'FAILURE_SCHEMA', 'ScenarioError', 'ParamsError', 'build_scenario',
+           'common_schema', 'load_scenario', 'load_with', 'parse_actuators', 'parse_failures',
+           'parse_signal', 'scenario_dt_ns']
 

@@ -23,8 +23,9 @@ from typing import List, Optional, Tuple
 import numpy as np
 from ftc_ros.core.actuators import LOSS_OF_EFFECTIVENESS
 from ftc_ros.core.patterns import failed_mask, pattern_label, reachable_patterns
+from ftc_ros.scenario import BIG
 
-from .scenario import BIG, nominal_input_matrix
+from .scenario import nominal_input_matrix
 
 #: |off-diagonal of Lambda| / max |diagonal| above which Lambda is not diagonal
 DIAG_TOL = 1e-9

@@ -19,16 +19,14 @@ from typing import Dict, List
 import numpy as np
 from ftc_ros.core.actuators import FailureSpec
 from ftc_ros.core.expr import VectorSignal
-from ftc_ros.core.timebase import dt_to_ns
 from ftc_ros.params import Field, validate
-from ftc_ros.scenario import FAILURE_SCHEMA, ScenarioError, common_schema, parse_failures
+from ftc_ros.scenario import (FAILURE_SCHEMA, ScenarioError, common_schema, parse_actuators,
+                             parse_failures, scenario_dt_ns)
 
 #: the value of ``scenario.system`` (and the entry-point name)
 SYSTEM_NAME = 'example_mrac'
 
 #: actuator limits when the file gives none
-BIG = 1.0e9
-
 SCHEMA: Dict[str, Field] = {
     **common_schema(SYSTEM_NAME),
     'plant.n': Field('int', min=1, max=16, doc='number of states n (= number of outputs M)'),
@@ -237,26 +235,8 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>',
     if M != n:
         raise ScenarioError(f'{file}: plant.num_outputs: expected n = {n} (the law feeds back '
                             f'y = C x as the state, C square), found {M}')
-    try:
-        dt_ns = dt_to_ns(p['scenario.dt'])
-    except ValueError as exc:
-        raise ScenarioError(f'{file}: scenario.{exc}')
-    names = list(p['actuators.names'])
-    if len(set(names)) != len(names):
-        raise ScenarioError(f'{file}: actuators.names: expected unique names, found {names}')
-    groups = np.asarray(p['actuators.groups'], dtype=np.int64)
-    if groups.max() >= M:
-        raise ScenarioError(f'{file}: actuators.groups: expected group indices 0..{M - 1}, '
-                            f'found {groups.tolist()}')
-    missing = sorted(set(range(M)) - set(groups.tolist()))
-    if missing:
-        raise ScenarioError(f'{file}: actuators.groups: expected every group 0..{M - 1} to have '
-                            f'an actuator, found none in {missing}')
-    lower = np.asarray(p['actuators.lower_limits'] or [-BIG] * N, dtype=float)
-    upper = np.asarray(p['actuators.upper_limits'] or [BIG] * N, dtype=float)
-    if np.any(lower >= upper):
-        raise ScenarioError(f'{file}: actuators.lower_limits: expected below upper_limits, '
-                            f'found {lower.tolist()} vs {upper.tolist()}')
+    dt_ns = scenario_dt_ns(p, file)
+    names, groups, lower, upper = parse_actuators(p, file, N, M)
     failures = parse_failures(p, names, file)
     try:
         reference = VectorSignal(p['reference.r'])

@@ -20,9 +20,8 @@ import numpy as np
 
 from ...core.actuators import FailureSpec
 from ...params import Field, ParamsError, validate
-from ...scenario import FAILURE_SCHEMA, ScenarioError, common_schema, load_with, parse_failures
-
-BIG = 1.0e9
+from ...scenario import (FAILURE_SCHEMA, ScenarioError, common_schema, load_with,
+                         parse_actuators, parse_failures, scenario_dt_ns)
 N_C = 3
 
 def _m(p):
@@ -211,24 +210,13 @@ def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
     p = validate(dict(p), ARMS_SCHEMA, file)
     m, n = p['arms.count'], p['arms.joints']
     N = m * n
-    from ...core.timebase import dt_to_ns
-    try:
-        dt_ns = dt_to_ns(p['scenario.dt'])
-    except ValueError as exc:
-        raise ScenarioError(f'{file}: scenario.{exc}')
-    names = list(p['actuators.names'])
-    if len(set(names)) != len(names):
-        raise ScenarioError(f'{file}: actuators.names: expected unique names, found {names}')
+    dt_ns = scenario_dt_ns(p, file)
     groups = np.asarray(p['actuators.groups'], dtype=np.int64)
     want = np.repeat(np.arange(m), n)
     if not np.array_equal(groups, want):
         raise ScenarioError(f'{file}: actuators.groups: expected the arm index of each joint, '
                             f'arm-major ({want.tolist()}), found {groups.tolist()}')
-    lower = np.asarray(p['actuators.lower_limits'] or [-BIG] * N, dtype=float)
-    upper = np.asarray(p['actuators.upper_limits'] or [BIG] * N, dtype=float)
-    if np.any(lower >= upper):
-        raise ScenarioError(f'{file}: actuators.lower_limits: expected below upper_limits, '
-                            f'found {lower.tolist()} vs {upper.tolist()}')
+    names, groups, lower, upper = parse_actuators(p, file, N, m)
     failures = parse_failures(p, names, file)
     max_f = p['controller.max_failures']
     if max_f is None:

@@ -13,10 +13,8 @@ import numpy as np
 from ...core.actuators import FailureSpec
 from ...core.expr import Signal, VectorSignal
 from ...params import Field, validate
-from ...scenario import (FAILURE_SCHEMA, ScenarioError, common_schema, parse_failures,
-                         parse_signal)
-
-BIG = 1.0e9
+from ...scenario import (FAILURE_SCHEMA, ScenarioError, common_schema, parse_actuators,
+                         parse_failures, parse_signal, scenario_dt_ns)
 
 KAMALI_SCHEMA: Dict[str, Field] = {
     **common_schema('kamali'),
@@ -184,27 +182,8 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
     if nd > 0 and (p['plant.b_f'] is None or p['plant.disturbance'] is None):
         raise ScenarioError(f'{file}: plant.b_f / plant.disturbance: expected both with '
                             f'num_disturbances = {nd}, found missing')
-    from ...core.timebase import dt_to_ns
-    try:
-        dt_ns = dt_to_ns(p['scenario.dt'])
-    except ValueError as exc:
-        raise ScenarioError(f'{file}: scenario.{exc}')
-    names = list(p['actuators.names'])
-    if len(set(names)) != len(names):
-        raise ScenarioError(f'{file}: actuators.names: expected unique names, found {names}')
-    groups = np.asarray(p['actuators.groups'], dtype=np.int64)
-    if groups.max() >= M:
-        raise ScenarioError(f'{file}: actuators.groups: expected group indices 0..{M - 1}, '
-                            f'found {groups.tolist()}')
-    missing = sorted(set(range(M)) - set(groups.tolist()))
-    if missing:
-        raise ScenarioError(f'{file}: actuators.groups: expected every group 0..{M - 1} to have '
-                            f'an actuator, found none in {missing}')
-    lower = np.asarray(p['actuators.lower_limits'] or [-BIG] * N, dtype=float)
-    upper = np.asarray(p['actuators.upper_limits'] or [BIG] * N, dtype=float)
-    if np.any(lower >= upper):
-        raise ScenarioError(f'{file}: actuators.lower_limits: expected below upper_limits, '
-                            f'found {lower.tolist()} vs {upper.tolist()}')
+    dt_ns = scenario_dt_ns(p, file)
+    names, groups, lower, upper = parse_actuators(p, file, N, M)
     lam = np.asarray(p['controller.lambda'], dtype=float)
     if lam.shape[0] < 2 or lam[0] != 1.0:
         raise ScenarioError(f'{file}: controller.lambda: expected a monic polynomial of degree '
