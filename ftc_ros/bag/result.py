@@ -68,6 +68,18 @@ def _stamp_ns(cols: Mapping[str, np.ndarray]) -> np.ndarray:
             + cols['header.stamp.nanosec'].astype(np.int64))
 
 
+def _signal_names(scn, series, cmd_names, x, y, v, k_steps) -> dict:
+    """Actuator, output and state names: the scenario's, else the record's, else generic."""
+    return {
+        'actuator_names': _names([getattr(scn, 'actuator_names', None),
+                                  series.get('actuator_names'), cmd_names], v.shape[1], 'u',
+                                 k_steps),
+        'output_names': _names([getattr(scn, 'output_names', None), series.get('output_names')],
+                               y.shape[1], 'y', k_steps),
+        'state_names': _names([getattr(scn, 'state_names', None), series.get('state_names')],
+                              x.shape[1], 'x', k_steps)}
+
+
 def _names(candidates: Sequence[Any], width: int, prefix: str, k_steps: int) -> list[str]:
     """The first candidate list that fits ``width`` (any list when there are no steps)."""
     for names in candidates:
@@ -205,13 +217,7 @@ def _graph_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any],
         controller=controller, dt=dt, t=t, x=x, y=y, r=r, y_m=y_m,
         e=y - y_m if k_steps else y.copy(), v=v, u=u, estimate_norms=est,
         estimate_names=est_names,
-        actuator_names=_names([getattr(scn, 'actuator_names', None),
-                               series.get('actuator_names'), cmd_names], v.shape[1], 'u',
-                              k_steps),
-        output_names=_names([getattr(scn, 'output_names', None), series.get('output_names')],
-                            y.shape[1], 'y', k_steps),
-        state_names=_names([getattr(scn, 'state_names', None), series.get('state_names')],
-                           x.shape[1], 'x', k_steps),
+        **_signal_names(scn, series, cmd_names, x, y, v, k_steps),
         failures=sorted(failures, key=lambda f: f.t), mode=mode)
     if end_status == constants('ftc_msgs/msg/PlantState').get('STATUS_DIVERGED', 1):
         res.status = STATUS_DIVERGED
@@ -297,12 +303,6 @@ def _offline_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any
         system=getattr(scn, 'system', None) or series.get('system', ''),
         controller=controller, dt=float(dt), t=t_ns / 1e9, x=x, y=y, r=r, y_m=y_m, e=e,
         v=v, u=u, estimate_norms=est, estimate_names=est_names,
-        actuator_names=_names([getattr(scn, 'actuator_names', None),
-                               series.get('actuator_names'), cmd_names], v.shape[1], 'u',
-                              k_steps),
-        output_names=_names([getattr(scn, 'output_names', None), series.get('output_names')],
-                            y.shape[1], 'y', k_steps),
-        state_names=_names([getattr(scn, 'state_names', None), series.get('state_names')],
-                           x.shape[1], 'x', k_steps),
+        **_signal_names(scn, series, cmd_names, x, y, v, k_steps),
         failures=failures, status=status, message=series.get('message', ''),
         mode=series.get('mode', 'replay'), extra=extra)
