@@ -53,8 +53,17 @@ def test_realtime_drops_stale_triggers_and_holds_the_newest_other_input():
     assert s.offer('state', 4, 'x4', 6) == (STALE, None)
 
 
+def test_realtime_late_take_uses_a_late_input_as_the_newest():
+    s = StepSync('realtime', ('applied',), trigger='applied', late='take')
+    assert s.offer('applied', 3, 'u3', 5) == (READY, {'applied': 'u3', 'step': 3})
+    lock = StepSync('lockstep', ('applied',), trigger='applied', late='take')
+    assert lock.offer('applied', 3, 'u3', 5) == (RESEND, None)     # lockstep: never
+
+
 def test_bad_arguments_are_refused_by_name():
     with pytest.raises(ValueError, match='graph.mode'):
         StepSync('fast', ('a',), 'a')
     with pytest.raises(ValueError, match='trigger'):
         StepSync('lockstep', ('a',), 'b')
+    with pytest.raises(ValueError, match='late'):
+        StepSync('lockstep', ('a',), 'a', late='maybe')

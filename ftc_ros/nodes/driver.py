@@ -14,7 +14,9 @@ lockstep (reliable, KEEP_ALL; the run is bit-identical to the offline one)
     Other inputs of a step >= next are held until their step comes.
 
 realtime (best effort, depth 1; zero-order hold)
-    * trigger of step k < next: out of date, dropped (:data:`STALE`);
+    * trigger of step k < next: out of date, dropped (:data:`STALE`), or, with
+      ``late='take'`` (the plant: a late input is still the newest it has),
+      taken;
     * else :data:`READY` at once, each other input of step k if it came, else the
       newest one (none yet: :data:`WAIT`). A step may be skipped.
 
@@ -35,7 +37,10 @@ STALE = 'stale'
 class StepSync:
     """Inputs by step, the output cache, and the verdict for each arriving message."""
 
-    def __init__(self, mode: str, inputs: Sequence[str], trigger: str, keep: int = 20):
+    def __init__(self, mode: str, inputs: Sequence[str], trigger: str, keep: int = 20,
+                 late: str = 'drop'):
+        if late not in ('drop', 'take'):
+            raise ValueError(f"late: expected 'drop' or 'take', found {late!r}")
         if mode not in ('lockstep', 'realtime'):
             raise ValueError(f'graph.mode: expected lockstep or realtime, found {mode!r}')
         if trigger not in inputs:
@@ -44,6 +49,7 @@ class StepSync:
         self.inputs = tuple(inputs)
         self.trigger = trigger
         self.keep = int(keep)
+        self.late = late
         self.held: Dict[str, Dict[int, Any]] = {name: {} for name in self.inputs}
         self.latest: Dict[str, Any] = {name: None for name in self.inputs}
         self._sent: Dict[int, Any] = {}
@@ -90,7 +96,7 @@ class StepSync:
                 for old in [j for j in held if j < step - self.keep]:
                     del held[old]
             return WAIT, None
-        if step < nxt:
+        if step < nxt and self.late == 'drop':
             return STALE, None
         got = {'step': step, self.trigger: value}
         for n in self.inputs:

@@ -23,6 +23,7 @@ from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
+from .driver import READY, StepSync
 
 
 def message_class(msgtype: str):
@@ -72,6 +73,8 @@ class PlantSim(Node):
         self.applied_for: Optional[int] = None
         self.watchdog_events: List[dict] = []
         self.bad_inputs = 0
+        # realtime: a late applied input is still the newest the plant has (zero-order hold)
+        self.sync = StepSync(self.mode, ('applied',), trigger='applied', late='take')
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         if not self.g['graph.wait_for_start']:
             self.gate.start_now()
@@ -152,10 +155,11 @@ class PlantSim(Node):
     def _applied(self, msg: ActuatorCommand) -> None:
         if self.finished or not self.gate.started:
             return
+        verdict, _ = self.sync.offer('applied', msg.step, None, self.plant.k)
+        if verdict != READY:
+            return          # lockstep: the answer to a resend, or a step not ours
         u = finite_vector(msg.effort, self.N)
         if self.mode == 'lockstep':
-            if msg.step != self.plant.k:
-                return      # a resent or stale message
             if u is None:
                 self._finish(PlantState.STATUS_ERROR,
                              f'bad actuators/applied for step {msg.step}: expected {self.N} '
