@@ -26,8 +26,10 @@ ONE_FAILURE = ['failures.actuators=[u12]', 'failures.modes=[loe]', 'failures.val
                'failures.durations=[0.0]']
 LOCKSTEP_SETS = ['scenario.duration=4.0', 'scenario.dt=0.002', 'failures.times=[2.0]',
                  *ONE_FAILURE]
-#: realtime at 200 Hz: gains low enough for dt = 5 ms (Gamma dt |P B_z| well under 1)
-REALTIME_SETS = ['scenario.duration=6.0', 'scenario.dt=0.005', 'failures.times=[2.0]',
+#: realtime at 100 Hz (five processes on two cores came late for up to a third of the 200 Hz
+#: periods here; 1 of 6 runs at 200 Hz failed); gains low enough for dt = 10 ms (Gamma dt
+#: |P B_z| well under 1; offline peak 0.10 as at 5 ms)
+REALTIME_SETS = ['scenario.duration=6.0', 'scenario.dt=0.01', 'failures.times=[2.0]',
                  'controller.gamma_x=60.0', 'controller.gamma_r=60.0', *ONE_FAILURE]
 
 
@@ -241,7 +243,7 @@ def test_replay_and_controller_in_the_loop_on_the_lockstep_bag(lockstep_run):
 
 # -- (e) realtime ---------------------------------------------------------------------------
 
-def test_realtime_200hz_tracks_like_offline(system, scn, tmp_path, domain_id):
+def test_realtime_100hz_tracks_like_offline(system, scn, tmp_path, domain_id):
     from ftc_ros.report import compute_metrics
     from ftc_ros.scenario import load_scenario
     out = tmp_path / 'rt'
