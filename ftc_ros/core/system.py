@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -222,14 +221,6 @@ class System:
     def viewer_topics(self, scn) -> Sequence[ViewerTopic]:
         """Extra topics plant_sim publishes for viewers (joint_states, a pose, ...)."""
         return ()
-
-    def source_files(self) -> List[Path]:
-        """The files whose content keys the compiled-kernel cache (default: the package)."""
-        mod = type(self).__module__.split('.')
-        import importlib
-        pkg = importlib.import_module('.'.join(mod[:-1]) if len(mod) > 1 else mod[0])
-        root = Path(pkg.__file__).resolve().parent
-        return sorted(root.rglob('*.py'))
 
     def warm_up(self, scn, roles: Sequence[str] = ROLE_NAMES, kind: Optional[str] = None) -> None:
         """Compile (or load from the cache) the kernels of the named roles.
