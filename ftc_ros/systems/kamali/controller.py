@@ -17,7 +17,16 @@ Order within a step (design.md): v_oM first (omega_M holds no v), then
 v_o(M-1) with the same instant's v_oM, ... down to v_o1. Then the estimates
 advance by forward Euler over [t_k, t_k + dt] with e_k, omega_k held, the
 integral of |e| likewise, and the filters H_M(s) by their exact zero-order-hold
-discretisation with v_o,k and y_k held.
+discretisation with v_o,k and y_k held. With ``controller.substeps`` S > 1 that
+advance is done in S sub-steps of dt/S, the regressor's filter blocks refreshed
+after each (v_o,k, e_k, y_k, r_k held); S = 1 is the one-step law bit for bit.
+
+Elapsed time (realtime, a late or lost plant state): when the next step asked
+for is k_last + m, m > 1, :func:`kamali_catch_up` first advances the law over
+the (m - 1) dt in which the plant held v_o,k_last: filters exactly, the
+integral by the rectangle rule, the estimates by one normalised
+(backward-Euler) step that is bounded for any gap. Elapsed time comes from
+step counters, never from time stamps (docs/kamali2017.md, "Elapsed time").
 
 Choices where the paper is silent or the extraction garbled (docs/kamali2017.md):
 * robust term: ``abs`` (default) uses integral |e_i| -- the reading that makes
@@ -46,7 +55,46 @@ ROBUST_NAMES = {'none': ROBUST_NONE, 'abs': ROBUST_ABS, 'signed': ROBUST_SIGNED}
 
 #: the controller's arrays and constants as one kernel argument
 CtrlBundle = namedtuple('CtrlBundle', 'zv zy phi gam theta offs integ sign_d gamma gamma_i '
-                                      'robust boundary adapt_until use_y x2_e groups w vo')
+                                      'robust boundary adapt_until use_y x2_e groups w vo '
+                                      'subs el yl')
+
+
+@njit
+def _filter_blocks(zv, zy, w):
+    """Write the x_1, x_2 blocks of the base regressor (after the M entries of e) from zv, zy."""
+    M = zv.shape[0]
+    nf = zv.shape[1]
+    p = M
+    for q in range(nf):
+        for i in range(M):
+            w[p] = zv[i, q]
+            p += 1
+    for q in range(nf):
+        for i in range(M):
+            w[p] = zy[i, q]
+            p += 1
+
+
+@njit
+def _filter_step(zv, zy, phi, gam, vo, yin, tmp):
+    """One exact ZOH step (phi, gam) of every channel of H_M(s) (eq. (14)), inputs vo, yin held."""
+    M = zv.shape[0]
+    nf = zv.shape[1]
+    for i in range(M):
+        for a in range(nf):
+            acc = gam[a] * vo[i]
+            for b in range(nf):
+                acc += phi[a, b] * zv[i, b]
+            tmp[a] = acc
+        for a in range(nf):
+            zv[i, a] = tmp[a]
+        for a in range(nf):
+            acc = gam[a] * yin[i]
+            for b in range(nf):
+                acc += phi[a, b] * zy[i, b]
+            tmp[a] = acc
+        for a in range(nf):
+            zy[i, a] = tmp[a]
 
 
 @njit
@@ -55,10 +103,18 @@ def kamali_step(k, dt, y, ym, r, cb, v):
 
     cb is the controller's :data:`CtrlBundle`. zv, zy: (M, nf) filter states of
     H_M(s) for v_o and y; theta: flat estimates, row i at offs[i]:offs[i+1];
-    integ: (M,) integral of |e| (or e); w: work (P+M).
+    integ: (M,) integral of |e| (or e); w: work (P+M); el, yl: e_k and y_k kept
+    for :func:`kamali_catch_up`; phi, gam: the ZOH matrices of one sub-step dt/subs.
+
+    v_o,k is computed once (the plant holds it over the period). Then ``subs``
+    sub-steps of h = dt/subs: theta by forward Euler over h with e_k and the
+    current regressor, the integral by h |e_k|, the filters by their exact ZOH
+    over h (v_o,k and y_k held), and the regressor's x_1, x_2 blocks refreshed
+    from the new filter states (e_k, r_k, 1 and v_o,k stay). subs = 1 is the
+    one-step law: Euler over dt with omega_k held.
     """
     (zv, zy, phi, gam, theta, offs, integ, sign_d, gamma, gamma_i, robust, boundary,
-     adapt_until, use_y, x2_e, groups, w, vo) = cb
+     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl) = cb
     M = y.shape[0]
     nf = zv.shape[1]
     Mr = r.shape[0]
@@ -101,38 +157,94 @@ def kamali_step(k, dt, y, ym, r, cb, v):
         vo[i] = acc
     for j in range(groups.shape[0]):
         v[j] = vo[groups[j]]
-    if adapting:
+    for i in range(M):
+        el[i] = y[i] - ym[i]
+        yl[i] = y[i]
+    yin = el if x2_e else yl
+    h = dt / subs
+    tmp = np.empty(nf)
+    for sub in range(subs):
+        if sub > 0:
+            _filter_blocks(zv, zy, w)
+        if adapting:
+            for i in range(M):
+                e_i = el[i]
+                g = -h * sign_d[i] * gamma[i] * e_i
+                o = offs[i]
+                for c in range(P):
+                    theta[o + c] += g * w[c]
+                for c in range(i + 1, M):
+                    theta[o + P + (c - i - 1)] += g * vo[c]
+                if robust == 1:
+                    integ[i] += h * abs(e_i)
+                elif robust == 2:
+                    integ[i] += h * e_i
+        # filters: exact ZOH step of the controllable canonical form of 1/Lambda(s)
+        _filter_step(zv, zy, phi, gam, vo, yin, tmp)
+    return adapting
+
+
+@njit
+def kamali_catch_up(k_next, n, dt, cb):
+    """Account for n control periods in which no step was computed (a late or lost state).
+
+    The controller last computed step k_next - 1 and advanced over its own period;
+    the next step it computes is k_next + n. Meanwhile the plant held
+    v_o = cb.vo (zero-order hold) and the controller's last samples are
+    e = cb.el, y = cb.yl. Over the elapsed h = n dt (from step counters):
+
+    * filters H_M(s) (eq. (14)): n * subs exact ZOH sub-steps with v_o and y held;
+    * robust integral (eq. (37)): + h_a |e| (rectangle rule, e held);
+    * estimates (eq. (43)), row i with omega_i = [e, x_1, x_2, r, 1, v_o(i+1..M)]
+      taken at the start of the gap (x_1, x_2 from the current filter states):
+
+          delta theta_i = -sign(d_ai) Gamma_i e_i omega_i h_a / (1 + h_a Gamma_i |omega_i|^2)
+
+      the backward-Euler step of eq. (43) for the relative-degree-one error model
+      e(theta) = e_i + sign(d_ai) omega_i^T (theta - theta_i), solved in closed form
+      (Sherman-Morrison). First order consistent with eq. (43) (it differs from
+      forward Euler by O(h_a^2)) and bounded for any gap:
+      |delta theta_i| <= |e_i| / |omega_i| (docs/kamali2017.md).
+
+    h_a = n_a dt counts only the periods that still adapt (step < adapt_until),
+    so the frozen baseline stops at the same step and the fixed law never adapts.
+    Returns the number of adapting periods n_a.
+    """
+    (zv, zy, phi, gam, theta, offs, integ, sign_d, gamma, gamma_i, robust, boundary,
+     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl) = cb
+    M = zv.shape[0]
+    nf = zv.shape[1]
+    P = w.shape[0] - M
+    n_a = adapt_until - k_next
+    if n_a > n:
+        n_a = n
+    if n_a < 0:
+        n_a = 0
+    if n_a > 0:
+        _filter_blocks(zv, zy, w)
+        ha = n_a * dt
         for i in range(M):
-            e_i = y[i] - ym[i]
-            g = -dt * sign_d[i] * gamma[i] * e_i
             o = offs[i]
+            nw = 0.0
+            for c in range(P):
+                nw += w[c] * w[c]
+            for c in range(i + 1, M):
+                nw += vo[c] * vo[c]
+            e_i = el[i]
+            g = -ha * sign_d[i] * gamma[i] * e_i / (1.0 + ha * gamma[i] * nw)
             for c in range(P):
                 theta[o + c] += g * w[c]
             for c in range(i + 1, M):
                 theta[o + P + (c - i - 1)] += g * vo[c]
             if robust == 1:
-                integ[i] += dt * abs(e_i)
+                integ[i] += ha * abs(e_i)
             elif robust == 2:
-                integ[i] += dt * e_i
-    # filters: exact ZOH step of the controllable canonical form of 1/Lambda(s)
+                integ[i] += ha * e_i
+    yin = el if x2_e else yl
     tmp = np.empty(nf)
-    for i in range(M):
-        for a in range(nf):
-            acc = gam[a] * vo[i]
-            for b in range(nf):
-                acc += phi[a, b] * zv[i, b]
-            tmp[a] = acc
-        for a in range(nf):
-            zv[i, a] = tmp[a]
-        yin = y[i] - ym[i] if x2_e else y[i]
-        for a in range(nf):
-            acc = gam[a] * yin
-            for b in range(nf):
-                acc += phi[a, b] * zy[i, b]
-            tmp[a] = acc
-        for a in range(nf):
-            zy[i, a] = tmp[a]
-    return adapting
+    for s in range(n * subs):
+        _filter_step(zv, zy, phi, gam, vo, yin, tmp)
+    return n_a
 
 
 def filter_realisation(lam):
@@ -214,15 +326,20 @@ class KamaliController:
 
     def __init__(self, M: int, groups, Mr: int, lam, gamma, gamma_i, sign_d, dt_ns: int,
                  robust: str = 'abs', kind: str = 'adaptive', freeze_time: float = 0.0,
-                 theta0: Optional[np.ndarray] = None, boundary: float = 0.0):
+                 theta0: Optional[np.ndarray] = None, boundary: float = 0.0,
+                 substeps: int = 1):
         self.M = int(M)
         self.groups = np.asarray(groups, dtype=np.int64)
         self.Mr = int(Mr)
         self.dt_ns = int(dt_ns)
         self.dt = self.dt_ns / 1e9
+        self.subs = int(substeps)
+        if self.subs < 1:
+            raise ValueError(f'controller.substeps: expected an integer >= 1, found {substeps}')
         F, g = filter_realisation(lam)
         self.nf = F.shape[0]
-        self.phi, self.gam = zoh(F, g, self.dt)
+        # ZOH of one sub-step dt / subs (subs = 1: one period, as before)
+        self.phi, self.gam = zoh(F, g, self.dt / self.subs)
         self.P = regressor_size(self.M, self.nf, self.Mr)
         sizes = [self.P + (self.M - 1 - i) for i in range(self.M)]
         self.offs = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
@@ -249,6 +366,8 @@ class KamaliController:
             self.adapt_until = 0
         self.w = np.zeros(self.P + self.M)
         self.vo = np.zeros(self.M)
+        self.el = np.zeros(self.M)     # e and y of the last computed step (catch-up)
+        self.yl = np.zeros(self.M)
         self.k = 0
         self._bundle: Optional[CtrlBundle] = None
 
@@ -284,3 +403,22 @@ class KamaliController:
                     np.asarray(r, dtype=float), self.bundle, v)
         self.k += 1
         return v
+
+    def advance_to(self, k: int) -> int:
+        """Make k the next step to compute, accounting for the periods k - self.k skipped.
+
+        Elapsed time from step counters only: (k - self.k) dt. The plant held
+        v_o of the last computed step meanwhile; :func:`kamali_catch_up`
+        advances the filters, the robust integral and the estimates over that
+        time. k == self.k does nothing; k < self.k raises ValueError (a
+        controller is never moved backwards). Returns the periods caught up.
+        """
+        k = int(k)
+        if k < self.k:
+            raise ValueError(f'controller: asked for step {k}, but steps up to {self.k - 1} '
+                             f'are already computed (a controller does not go backwards)')
+        n = k - self.k
+        if n > 0:
+            kamali_catch_up(self.k, n, self.dt, self.bundle)
+            self.k = k
+        return n

@@ -117,7 +117,8 @@ def make_controller(scn, kind: Optional[str] = None):
     kind = kind or scn.kind
     ctrl = KamaliController(scn.M, scn.groups, scn.reference.size, scn.lam, scn.gamma,
                             scn.gamma_i, scn.sign_d, scn.dt_ns, robust=scn.robust, kind=kind,
-                            freeze_time=scn.freeze_time, boundary=scn.robust_boundary)
+                            freeze_time=scn.freeze_time, boundary=scn.robust_boundary,
+                            substeps=scn.substeps)
     resid = None
     if kind == 'fixed' or scn.theta0 == 'nominal':
         Ba = nominal_input_matrix(scn)

@@ -79,7 +79,7 @@ class KamaliControllerRole(StateArrays):
 
     inputs = ('x', 'y', 'y_dot', 'r', 'y_m', 'y_m_dot', 'y_m_ddot')
     outputs = ('v', 'e')
-    STATE = ('c.zv', 'c.zy', 'c.theta', 'c.integ', 'c.w', 'c.vo')
+    STATE = ('c.zv', 'c.zy', 'c.theta', 'c.integ', 'c.w', 'c.vo', 'c.el', 'c.yl')
     SCALARS = ('c.k',)
 
     def __init__(self, scn, kind=None):
@@ -90,6 +90,10 @@ class KamaliControllerRole(StateArrays):
         self.kind = self.c.kind
         self.estimate_names = self.c.estimate_names
         self._norms = np.empty(self.c.offs.shape[0])
+        # compile (or load) the catch-up kernel now, not at the first late state: n = 0
+        # changes nothing
+        from .controller import kamali_catch_up
+        kamali_catch_up(self.c.k, 0, self.c.dt, self.c.bundle)
 
     @property
     def k(self) -> int:
@@ -104,8 +108,17 @@ class KamaliControllerRole(StateArrays):
         return v, y - y_m
 
     def set_step(self, k: int) -> None:
-        """Realtime: the step of the state about to be used (a step may be skipped)."""
-        self.c.k = int(k)
+        """Realtime: k is the step of the state about to be used (steps may be skipped).
+
+        Skipped steps are caught up at once (:meth:`KamaliController.advance_to`):
+        over the (k - k_next) dt, with k_next = :attr:`k` the step expected next,
+        the plant held the last command, and the filters, the robust integral and
+        the estimates advance accordingly (elapsed time from step counters).
+        k == k_next changes nothing, so calling it every step gives the plain
+        fixed-step law bit for bit. k < k_next raises ValueError: the controller
+        never goes backwards (the node drops late states before asking).
+        """
+        self.c.advance_to(k)
 
     def estimate_norms(self) -> np.ndarray:
         """Norms of the estimate groups (after the last step)."""

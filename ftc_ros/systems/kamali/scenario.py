@@ -82,6 +82,11 @@ KAMALI_SCHEMA: Dict[str, Field] = {
     'controller.theta0': Field('str', required=False, default='zero',
                                choices=['zero', 'nominal'],
                                doc='initial estimates: zero or nominal model matching'),
+    'controller.substeps': Field('int', required=False, default=1, min=1, max=1000,
+                                 doc='sub-steps S per control period: v_o is computed once per '
+                                     'period (the plant holds it), then the filters H_M(s), '
+                                     'the regressor and the estimates advance in S steps of '
+                                     'dt/S with e, y, r held (1 = one step per period)'),
     'controller.freeze_time': Field('float', required=False, default=50.0, min=0.0,
                                     doc='frozen baseline: adaptation stops at this time'),
     'report.recovery_threshold': Field('float', required=False, default=1e-2, min=0.0,
@@ -132,6 +137,7 @@ class KamaliScenario:
     theta0: str
     freeze_time: float
     recovery_threshold: float
+    substeps: int = 1
     baselines: List[str] = field(default_factory=list)
     text: str = ''
 
@@ -218,5 +224,6 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
         sign_d=np.asarray(p['controller.sign_d'], float), robust=p['controller.robust'],
         robust_boundary=p['controller.robust_boundary'],
         theta0=p['controller.theta0'], freeze_time=p['controller.freeze_time'],
+        substeps=p['controller.substeps'],
         recovery_threshold=p['report.recovery_threshold'],
         baselines=list(p['report.baselines'] or []), text=text)
