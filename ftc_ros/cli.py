@@ -54,6 +54,18 @@ def _load(path: str, sets: Optional[List[str]]):
     return load_scenario(path, sets or [])
 
 
+#: --set keys of the node graph (nodes.common.GRAPH_SCHEMA), not of the scenario
+GRAPH_PREFIXES = ('graph.', 'watchdog.')
+
+
+def _split_graph_sets(sets: Optional[List[str]]):
+    """(scenario --set items, graph --set items)."""
+    scen, graph = [], []
+    for item in sets or []:
+        (graph if item.split('=', 1)[0].strip().startswith(GRAPH_PREFIXES) else scen).append(item)
+    return scen, graph
+
+
 def cmd_check(args) -> int:
     """Validate a scenario and the papers' assumptions for it."""
     scn = _load(args.scenario, args.set)
@@ -69,7 +81,21 @@ def cmd_run(args) -> int:
         print('ftc-ros run: --compose: expected --mode lockstep or realtime (offline runs no '
               'nodes)', file=sys.stderr)
         return EXIT_USAGE
-    scn = _load(args.scenario, args.set)
+    sets, graph_sets = _split_graph_sets(args.set)
+    graph_params = None
+    if graph_sets:
+        if args.mode == 'offline':
+            print(f'ftc-ros run: --set {graph_sets[0]}: graph.* and watchdog.* keys need '
+                  '--mode lockstep or realtime (offline runs no nodes)', file=sys.stderr)
+            return EXIT_USAGE
+        from .launch import graph_overrides
+        from .params import ParamsError
+        try:
+            graph_params = graph_overrides(graph_sets, args.mode)
+        except ParamsError as exc:
+            print(f'ftc-ros run: {exc}', file=sys.stderr)
+            return EXIT_USAGE
+    scn = _load(args.scenario, sets)
     from .systems import system_of
     rep = system_of(scn).check(scn)
     if not rep.ok:
@@ -89,7 +115,7 @@ def cmd_run(args) -> int:
         from .launch import run_graph
         metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
                             inject=args.inject_at, baselines=not args.no_baselines,
-                            compose=args.compose)
+                            compose=args.compose, graph_params=graph_params)
     from .report import summary_text
     print(summary_text(metrics))
     print(f'bag:    {out / "bag"}\nreport: {out / "report"}')

@@ -100,7 +100,7 @@ class Graph:
 
     def __init__(self, params_file: Path, out: Path, mode: str, domain_id: int,
                  bag_path: Path, extra: Optional[Dict[str, List[str]]] = None,
-                 compose: bool = False):
+                 compose: bool = False, graph_params: Optional[Dict[str, object]] = None):
         self.procs: Dict[str, subprocess.Popen] = {}
         self.logs: Dict[str, Path] = {}
         #: node name -> the process it runs in (a process of its own, or the container)
@@ -109,21 +109,24 @@ class Graph:
         (out / 'logs').mkdir(parents=True, exist_ok=True)
         extra = extra or {}
         common = ['--params-file', str(params_file), '-p', f'graph.mode:={mode}']
+        for key, value in (graph_params or {}).items():
+            common += ['-p', f'{key}:={_override_text(value)}']
         recorder = ['-p', f'bag.path:={bag_path}', '-p',
                     f'bag.stamp_time:={"true" if mode == "lockstep" else "false"}',
                     '-p', f'bag.scenario_file:={params_file}']
         if compose:
-            # the four nodes in one process; the recorder stays apart (it is stopped last)
-            inner = [n for n in NODES if n != 'bag_recorder']
+            # the five nodes in one process, the recorder last (it drains and closes the bag
+            # after the others have stopped); between them messages go in-process
+            # (ftc_ros.nodes.intra), so no step message crosses the middleware
+            inner = [n for n in NODES if n != 'bag_recorder'] + ['bag_recorder']
             args = [executable(CONTAINER), '--nodes', ','.join(inner), '--ros-args', *common,
-                    '-p', 'graph.wait_for_start:=true']
+                    *scoped_args('bag_recorder', recorder)]
             for name in inner:          # node-scoped: rcl applies a plain -p to every node
+                if name != 'bag_recorder':
+                    args += ['-p', f'{name}:graph.wait_for_start:=true']
                 args += scoped_args(name, extra.get(name, []))
             self._start(CONTAINER, args, out)
             self.proc_of.update({n: CONTAINER for n in inner})
-            self._start('bag_recorder', [executable('bag_recorder'), '--ros-args', *common,
-                                         *recorder, *extra.get('bag_recorder', [])], out)
-            self.proc_of['bag_recorder'] = 'bag_recorder'
         else:
             for name in NODES:
                 args = [executable(name), '--ros-args', *common]
@@ -246,17 +249,48 @@ def _schedule_params(scn, keep) -> Dict[str, object]:
     return p
 
 
+def _override_text(value) -> str:
+    """A parameter value as ``-p`` / ``--set`` text."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+#: graph keys run_graph sets itself
+_OWN_GRAPH_KEYS = ('graph.mode', 'graph.wait_for_start', 'graph.timing_file')
+
+
+def graph_overrides(sets: Sequence[str], mode: str) -> Dict[str, object]:
+    """``KEY=VALUE`` items of graph.* / watchdog.* keys, checked (ParamsError naming the key).
+
+    Checked here, before any node starts, with the rules the nodes apply
+    (:func:`ftc_ros.nodes.common.check_graph_values`), e.g. graph.state_drop only
+    in realtime and in [0, 1).
+    """
+    from .nodes.common import GRAPH_SCHEMA, check_graph_values
+    from .params import ParamsError, apply_overrides
+    values = apply_overrides({}, sets, GRAPH_SCHEMA)
+    for key in values:
+        if key in _OWN_GRAPH_KEYS:
+            raise ParamsError('--set', key, 'a key ftc-ros run does not set itself '
+                              f'(not {", ".join(_OWN_GRAPH_KEYS)})', values[key])
+    check_graph_values({**values, 'graph.mode': mode}, '--set')
+    return values
+
+
 def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] = None,
               inject: Optional[Sequence[float]] = None, baselines: bool = True,
               wall_limit: Optional[float] = None, priority: Optional[str] = None,
-              compose: bool = False) -> dict:
+              compose: bool = False, graph_params: Optional[Dict[str, object]] = None) -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report.
 
-    ``compose``: plant, injector, controller and reference in one process
-    (``graph_container``), the recorder in its own.
+    ``compose``: the five nodes in one process (``graph_container``), messages
+    between them in-process. ``graph_params``: graph.* / watchdog.* values for
+    every node (checked by :func:`graph_overrides` first).
     """
     import rclpy
-    from ftc_msgs.msg import ControllerStatus, PlantState
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from ftc_msgs.msg import PlantState
     from ftc_msgs.srv import InjectFailure
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
@@ -284,7 +318,10 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     # same kernels side by side (17 s for one system here, minutes on a loaded 2-core box).
     from .systems import system_of
     system_of(scn).warm_up(scn)
-    graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra, compose=compose)
+    gp = graph_overrides([f'{k}={_override_text(v)}' for k, v in (graph_params or {}).items()],
+                         mode)
+    graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra, compose=compose,
+                  graph_params=gp)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx, domain_id=domain_id)
@@ -297,25 +334,29 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                                         durability=latched_qos().durability))
     start_pub = node.create_publisher(String, '/ftc/start', latched_qos())
 
-    def on_state(msg):
-        state['last'] = msg.step
-        if msg.status != PlantState.STATUS_RUNNING:
-            state['end'] = (msg.status, msg.step)
+    def on_diagnostics(msg):
+        for st in msg.status:
+            name = st.name.rsplit('/', 1)[-1]
+            if name == 'plant_sim':
+                vals = {kv.key: kv.value for kv in st.values}
+                if 'step' in vals:
+                    state['last'] = int(vals['step'])
+                code = int(vals.get('status', PlantState.STATUS_RUNNING))
+                if code != PlantState.STATUS_RUNNING:
+                    state['end'] = (code, int(vals['step']))
+            elif name == 'adaptive_controller' and st.level == DiagnosticStatus.ERROR:
+                state['ctrl_error'] = st.message
 
-    def on_status(msg):
-        if msg.status != ControllerStatus.STATUS_OK:
-            state['ctrl_error'] = msg.message
-
-    # depth 1: the run loop polls (POLL_S) and needs only the newest state and status (the
-    # plant's final state and a controller's error status are the last on their topics);
-    # waking for every message cost this process ~40 % of a core at 500 steps/s
-    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                     reliability=ReliabilityPolicy.BEST_EFFORT)
-    node.create_subscription(PlantState, '/plant/state', on_state, qos)
-    node.create_subscription(ControllerStatus, '/controller/status', on_status, qos)
+    # the run is followed on /diagnostics (each node: 1 Hz, and at once on an error or the
+    # end), not on plant/state and controller/status: a subscriber here would make the
+    # nodes hand every step's messages to the middleware for it (and, composed, a step
+    # message would cross the middleware for this process alone)
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics,
+                             QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                        reliability=ReliabilityPolicy.RELIABLE))
 
     def poll(timeout: float = 0.0) -> None:
-        for _ in range(2):      # one callback per spin_once; two subscriptions
+        for _ in range(8):      # one callback per spin_once
             ex.spin_once(timeout_sec=timeout)
             timeout = 0.0
     status, message = STATUS_OK, ''

@@ -1,4 +1,4 @@
-"""Composition: the four nodes in one process (graph_container), bit-identical and visible."""
+"""Composition: the nodes in one process (graph_container), bit-identical and visible."""
 from __future__ import annotations
 
 import json
@@ -39,7 +39,7 @@ def test_composed_lockstep_is_bit_identical_to_offline(tmp_path, domain_id, comp
     assert_bit_identical(graph, offline, scn.dt)
     run = json.loads((out / 'run.json').read_text())
     assert run['composed'] is True
-    assert set(run['exit_codes']) == {'graph_container', 'bag_recorder'}
+    assert set(run['exit_codes']) == {'graph_container'}       # the recorder composed too
     assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
     assert [(f.actuator, f.t, f.source) for f in graph.failures] == [
         ('u12', 5.0, 'schedule'), ('u21', 12.0, 'service')]
@@ -101,6 +101,37 @@ def test_container_nodes_are_separate_nodes_seen_from_another_process(procs, dom
         assert param('adaptive_controller', 'controller.freeze_time') == 7.0
         assert param('plant_sim', 'controller.freeze_time') == 50.0
         assert param('reference_model', 'scenario.dt') == 0.0005
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    p.send_signal(2)
+    assert p.wait(30) == 0, p.log.read_text()
+
+
+def test_in_process_topics_still_reach_other_processes(procs, domain_id):
+    """Messages between composed nodes go in-process; a subscriber elsewhere still gets them."""
+    p = procs.start([node_exe('graph_container'), '--ros-args', '--params-file', KAMALI,
+                     '-p', 'scenario.duration:=100.0'], 'container')
+    rclpy, ctx, node = _graph_node(domain_id)
+    from ftc_msgs.msg import ActuatorCommand, PlantState
+    from rclpy.qos import QoSProfile
+    got = {'state': [], 'applied': []}
+    qos = QoSProfile(depth=1000)
+    node.create_subscription(PlantState, '/plant/state', lambda m: got['state'].append(m.step),
+                             qos)
+    node.create_subscription(ActuatorCommand, '/actuators/applied',
+                             lambda m: got['applied'].append(m.step), qos)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    try:
+        t_end = time.monotonic() + 120
+        while time.monotonic() < t_end and min(len(v) for v in got.values()) < 200:
+            assert p.poll() is None, p.log.read_text()
+            ex.spin_once(timeout_sec=0.1)
+        for name, steps in got.items():
+            assert len(steps) >= 200, (name, len(steps))
+            # the lockstep chain ran in-process meanwhile: consecutive steps, none twice
+            assert steps[-1] - steps[0] + 1 == len(steps), (name, steps[:5], steps[-5:])
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)

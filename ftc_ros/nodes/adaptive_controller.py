@@ -18,8 +18,11 @@ from rclpy.node import Node
 
 from ..systems import system_of
 from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
+                     reference_qos,
                      float_array, graph_parameters, run_node, scenario_from_parameters)
+from .intra import create_publisher, create_subscription
 from .driver import JUMP, READY, RESEND, StepSync
+from .reference_model import realtime_window
 
 
 class AdaptiveController(Node):
@@ -39,14 +42,18 @@ class AdaptiveController(Node):
         self.sizes = (size['x'], size['y'], size['y_dot'])
         self.ref_sizes = (size['r'], size['y_m'], size['y_m_dot'], size['y_m_ddot'])
         qos = control_qos(self.mode)
-        self.pub = self.create_publisher(ActuatorCommand, 'actuators/command', qos)
-        self.status_pub = self.create_publisher(ControllerStatus, 'controller/status', qos)
+        self.pub = create_publisher(self, ActuatorCommand, 'actuators/command', qos)
+        self.status_pub = create_publisher(self, ControllerStatus, 'controller/status', qos)
         self.diag = Diagnostics(self)
-        self.sync = StepSync(self.mode, ('state', 'reference'), trigger='state')
+        # realtime: references come up to W steps ahead (reference_model), kept by step
+        ahead = realtime_window(self.g) if self.mode == 'realtime' else 0
+        self.sync = StepSync(self.mode, ('state', 'reference'), trigger='state',
+                             keep=20 + ahead)
         self.error = ''
         self.bad_inputs = 0
-        self.create_subscription(PlantState, 'plant/state', self._state, qos)
-        self.create_subscription(ReferenceState, 'reference/state', self._reference, qos)
+        create_subscription(self, PlantState, 'plant/state', self._state, qos)
+        create_subscription(self, ReferenceState, 'reference/state', self._reference,
+                            qos if not ahead else reference_qos(ahead))
         create_timer(self, 1.0, self._diagnostics)
         if self.g['graph.wait_for_start']:
             self.ready = ReadyReporter(self, self.get_name())

@@ -45,6 +45,7 @@ from ..bag import (CONTRACT_TOPICS, META_RECORDING, META_SCENARIO, SCENARIO_TOPI
                    recording_qos, typestore)
 from ..bag_tools import STEP_TYPES, StepGaps, msg_class, step_of
 from ..params import Field, ParamsError, validate
+from . import intra
 from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
 
 RECORDER_SCHEMA = {
@@ -143,8 +144,11 @@ class BagRecorder(Node):
         self.diag = Diagnostics(self)
         self.diag_timer = create_timer(self, 1.0, self._diagnostics)
         self.ready = ReadyReporter(self, 'bag_recorder')
-        signal.signal(signal.SIGINT, self._on_signal)
-        signal.signal(signal.SIGTERM, self._on_signal)
+        if not intra.composed():
+            # alone, the first signal ends the spin loop (then drain and close); in a
+            # container the process's handler ends it and every node drains in turn
+            signal.signal(signal.SIGINT, self._on_signal)
+            signal.signal(signal.SIGTERM, self._on_signal)
         self.get_logger().info(f'recording {len(topics)} topics to {p["bag.path"]} '
                                f'({self.mode}, log time = '
                                f'{"header stamp" if self.stamp_time else "receive time"})')
@@ -168,8 +172,8 @@ class BagRecorder(Node):
             self.topics[topic] = ty
             if ty in STEP_TYPES:
                 self.steps[topic] = StepGaps()
-            self.subs.append(self.create_subscription(cls, topic, self._callback(topic, ty), qos,
-                                                      raw=True))
+            self.subs.append(intra.create_subscription(self, cls, topic,
+                                                       self._callback(topic, ty), qos, raw=True))
         if not self.pending:
             self.discovery_timer.cancel()
 

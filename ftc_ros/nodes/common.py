@@ -27,6 +27,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from std_msgs.msg import String
 
 from ..params import Field, ParamsError, validate
+from . import intra
 
 #: node-graph parameters (not part of the scenario; set by `ftc-ros run` or `-p`)
 GRAPH_SCHEMA: Dict[str, Field] = {
@@ -42,6 +43,12 @@ GRAPH_SCHEMA: Dict[str, Field] = {
                                     doc='lockstep: reference steps published ahead of the plant'),
     'graph.timing_file': Field('str', required=False, default='',
                                doc='plant: write realtime timing data (JSON) here at the end'),
+    'graph.state_drop': Field('float', required=False, default=0.0, min=0.0, max=1.0,
+                              max_exclusive=True,
+                              doc='realtime: share of plant/state messages the plant drops '
+                                  '(transport loss; a pure function of graph.seed and the step)'),
+    'graph.seed': Field('int', required=False, default=0, min=0,
+                        doc='seed of the graph\'s random draws (graph.state_drop)'),
     'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
                               min_exclusive=True, doc='realtime: command age that trips (s)'),
     'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],
@@ -64,6 +71,13 @@ def control_qos(mode: str) -> QoSProfile:
         return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def reference_qos(window: int) -> QoSProfile:
+    """Realtime reference/state subscription: best effort, a queue for the steps sent ahead."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(window) + 10,
                       reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
 
@@ -133,7 +147,16 @@ def scenario_from_parameters(node: Node):
 def graph_parameters(node: Node) -> Dict[str, object]:
     """The graph.* and watchdog.* parameters, validated."""
     values = declare_schema(node, GRAPH_SCHEMA)
-    return validate(values, GRAPH_SCHEMA, f'<parameters of {node.get_fully_qualified_name()}>')
+    return check_graph_values(values, f'<parameters of {node.get_fully_qualified_name()}>')
+
+
+def check_graph_values(values: Dict[str, object], where: str) -> Dict[str, object]:
+    """GRAPH_SCHEMA's checks and the rules between keys (ParamsError naming the key)."""
+    g = validate(values, GRAPH_SCHEMA, where)
+    if g['graph.state_drop'] > 0.0 and g['graph.mode'] != 'realtime':
+        raise ParamsError(where, 'graph.state_drop', '0 in lockstep (a dropped state would '
+                          'stall the lockstep chain; realtime only)', g['graph.state_drop'])
+    return g
 
 
 def finite_vector(values, size: int) -> Optional[np.ndarray]:
@@ -162,7 +185,7 @@ class Diagnostics:
 
     def __init__(self, node: Node):
         self.node = node
-        self.pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.pub = intra.create_publisher(node, DiagnosticArray, '/diagnostics', 10)
 
     def publish(self, level, message: str, values: Optional[Dict[str, object]] = None):
         """level: DiagnosticStatus.OK / WARN / ERROR / STALE."""
@@ -209,7 +232,8 @@ def _matched(node: Node, topic: str, kind: str) -> int:
         if ent.topic_name == name:
             total += ent.get_subscription_count() if kind == 'pub' else \
                 ent.get_publisher_count()
-    return total
+    bus = intra.bus()
+    return total + (bus.matched(node, name, kind) if bus is not None else 0)
 
 
 _NO_ARGS = inspect.Signature()
@@ -331,7 +355,7 @@ def run_node(factory: Callable[[], Node], argv=None) -> int:
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[str] = None,
-              usage: str = '<exe>') -> int:
+              usage: str = '<exe>', intra_process: bool = False) -> int:
     """Rclpy main loop of one or more nodes in one process and one executor.
 
     The nodes are built in order (a parameter or scenario error is logged and ends
@@ -339,6 +363,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
     started), spun together until every node that can finish has finished (the
     plant at the end of a run; the others never: they run until SIGINT/SIGTERM),
     then each lingers, drains and shuts down as it would alone.
+
+    ``intra_process``: messages between the nodes of the process go through
+    :mod:`ftc_ros.nodes.intra` (in-process queue) instead of the middleware.
     """
     from ..scenario import ScenarioError
     from ..systems import UnknownSystem
@@ -356,11 +383,14 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
-    executor = make_executor()
+    bus = intra.begin(intra_process and len(factories) > 1, len(factories))
+    executor = intra.BusExecutor(make_executor(), bus)
     try:
         try:
             for factory in factories:
                 nodes.append(factory())
+            if bus is not None:
+                bus.connect()
         except (ParamsError, ScenarioError, UnknownSystem) as exc:
             rclpy.logging.get_logger('ftc_ros').fatal(f'bad parameters: {exc}')
             return_code = 2
@@ -399,6 +429,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
                 node.destroy_node()
             except Exception:  # noqa: BLE001 - shutting down anyway
                 pass
+        intra.end()
         if rclpy.ok():
             try:
                 rclpy.shutdown()

@@ -33,8 +33,9 @@ DEFAULT_NODES = ['plant_sim', 'failure_injector', 'adaptive_controller', 'refere
 
 
 def parse_nodes(argv: List[str]) -> tuple:
-    """(node names, the remaining argv) from ``--nodes a,b,c`` before ``--ros-args``."""
-    out, names = [], None
+    """(node names, intra-process on?, the remaining argv) from ``--nodes a,b,c`` and
+    ``--no-intra`` before ``--ros-args``."""
+    out, names, intra = [], None, True
     i = 0
     while i < len(argv):
         a = argv[i]
@@ -44,6 +45,10 @@ def parse_nodes(argv: List[str]) -> tuple:
         if a == '--nodes' and i + 1 < len(argv):
             names = argv[i + 1]
             i += 2
+            continue
+        if a == '--no-intra':
+            intra = False
+            i += 1
             continue
         if a.startswith('--nodes='):
             names = a.split('=', 1)[1]
@@ -58,7 +63,7 @@ def parse_nodes(argv: List[str]) -> tuple:
                          f'{", ".join(COMPOSABLE)}, found {names!r}')
     if len(set(chosen)) != len(chosen):
         raise ValueError(f'--nodes: each node at most once, found {names!r}')
-    return chosen, out
+    return chosen, intra, out
 
 
 def factory(name: str) -> Callable:
@@ -73,12 +78,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .common import run_nodes
     args = list(sys.argv if argv is None else argv)
     try:
-        names, rest = parse_nodes(args)
+        names, intra, rest = parse_nodes(args)
     except ValueError as exc:
         print(f'graph_container: {exc}', file=sys.stderr)
         return 2
     return run_nodes([factory(n) for n in names], rest, doc=__doc__,
-                     usage='graph_container [--nodes a,b,c]')
+                     usage='graph_container [--nodes a,b,c] [--no-intra]',
+                     intra_process=intra)
 
 
 if __name__ == '__main__':

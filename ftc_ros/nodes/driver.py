@@ -18,7 +18,8 @@ realtime (best effort, depth 1; zero-order hold)
       ``late='take'`` (the plant: a late input is still the newest it has),
       taken;
     * else :data:`READY` at once, each other input of step k if it came, else the
-      newest one (none yet: :data:`WAIT`). A step may be skipped.
+      newest one of a step before k (inputs may come ahead: the reference; none
+      yet: :data:`WAIT`). A step may be skipped.
 
 The node then runs its role for step k and hands its output message to
 :meth:`StepSync.sent`, so a resend gets the very same answer.
@@ -51,7 +52,6 @@ class StepSync:
         self.keep = int(keep)
         self.late = late
         self.held: Dict[str, Dict[int, Any]] = {name: {} for name in self.inputs}
-        self.latest: Dict[str, Any] = {name: None for name in self.inputs}
         self._sent: Dict[int, Any] = {}
 
     def offer(self, name: str, step: int, value: Any, next_step: int
@@ -88,7 +88,6 @@ class StepSync:
         return WAIT, None
 
     def _realtime(self, name, step, value, nxt):
-        self.latest[name] = value
         if name != self.trigger:
             held = self.held[name]
             held[step] = value
@@ -102,7 +101,11 @@ class StepSync:
         for n in self.inputs:
             if n == self.trigger:
                 continue
-            v = self.held[n].get(step, self.latest[n])
+            held = self.held[n]
+            v = held.get(step)
+            if v is None:           # the newest one not ahead of step k (inputs may come ahead)
+                older = [j for j in held if j < step]
+                v = held[max(older)] if older else None
             if v is None:
                 return WAIT, None
             got[n] = v

@@ -26,6 +26,7 @@ from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, latched_qos, run_node,
                      scenario_from_parameters, stamp_from_ns, wall)
+from .intra import create_publisher, create_subscription
 from .driver import JUMP, READY, RESEND, StepSync
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
@@ -46,11 +47,11 @@ class FailureInjector(Node):
         self.N = self.layer.N
         self.dt_ns = self.scn.dt_ns
         qos = control_qos(self.mode)
-        self.pub = self.create_publisher(ActuatorCommand, 'actuators/applied', qos)
-        self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
-        self.state_pub = self.create_publisher(FailureState, 'failures/state', latched_qos())
+        self.pub = create_publisher(self, ActuatorCommand, 'actuators/applied', qos)
+        self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
+        self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
-        self.sub = self.create_subscription(ActuatorCommand, 'actuators/command', self._command,
+        self.sub = create_subscription(self, ActuatorCommand, 'actuators/command', self._command,
                                             qos)
         self.create_service(InjectFailure, '~/inject', self._inject)
         self.create_service(ClearFailures, '~/clear', self._clear)

@@ -17,12 +17,14 @@ from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
+from ..core.rng import Bernoulli
 from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
 from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
+from .intra import create_publisher, create_subscription
 from .driver import READY, StepSync
 
 
@@ -49,14 +51,14 @@ class PlantSim(Node):
         self.dt_ns = self.scn.dt_ns
         self.K = steps_for(self.scn.duration, self.dt_ns)
         qos = control_qos(self.mode)
-        self.pub = self.create_publisher(PlantState, 'plant/state', qos)
-        self.clock_pub = self.create_publisher(Clock, '/clock', 10)
-        self.event_pub = self.create_publisher(FailureEvent, 'failures/events', events_qos())
+        self.pub = create_publisher(self, PlantState, 'plant/state', qos)
+        self.clock_pub = create_publisher(self, Clock, '/clock', 10)
+        self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.diag = Diagnostics(self)
         # the system's extra topics for viewers (RViz, Foxglove), e.g. joint states
-        self.viewers = [(self.create_publisher(message_class(vt.msgtype), vt.topic, 10), vt.build)
+        self.viewers = [(create_publisher(self, message_class(vt.msgtype), vt.topic, 10), vt.build)
                         for vt in self.system.viewer_topics(self.scn)]
-        self.sub = self.create_subscription(ActuatorCommand, 'actuators/applied', self._applied,
+        self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied', self._applied,
                                             qos)
         self.finished = False
         self.status = PlantState.STATUS_RUNNING
@@ -73,6 +75,10 @@ class PlantSim(Node):
         self.applied_for: Optional[int] = None
         self.watchdog_events: List[dict] = []
         self.bad_inputs = 0
+        # graph.state_drop (realtime only; refused in lockstep by graph_parameters)
+        self.drop = Bernoulli(self.g['graph.state_drop'], self.g['graph.seed'],
+                              'graph.state_drop') if self.g['graph.state_drop'] > 0 else None
+        self.dropped = 0
         # realtime: a late applied input is still the newest the plant has (zero-order hold)
         self.sync = StepSync(self.mode, ('applied',), trigger='applied', late='take')
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
@@ -93,7 +99,11 @@ class PlantSim(Node):
         msg.y = float_array(y)
         msg.y_dot = float_array(y_dot)
         msg.status = self.status
-        self.pub.publish(msg)
+        if self.drop is not None and self.status == PlantState.STATUS_RUNNING and \
+                self.drop.happens(k):
+            self.dropped += 1           # graph.state_drop: lost in transport, for everyone
+        else:
+            self.pub.publish(msg)
         self.last_pub_wall = wall()
         self.pub_wall[k] = self.last_pub_wall
         if self.mode == 'lockstep' or k % 10 == 0:
@@ -107,7 +117,7 @@ class PlantSim(Node):
         self._publish_state()
         level = DiagnosticStatus.OK if status == PlantState.STATUS_FINISHED else \
             DiagnosticStatus.ERROR
-        self.diag.publish(level, text, {'step': self.plant.k})
+        self.diag.publish(level, text, {'step': self.plant.k, 'status': status})
         self.get_logger().info(f'run ended at step {self.plant.k}: {text}')
         self.finished = True
 
@@ -133,9 +143,11 @@ class PlantSim(Node):
         self.diag_timer = create_timer(self, 1.0, self._diagnostics)
 
     def _diagnostics(self) -> None:
-        vals = {'step': self.plant.k, 'mode': self.mode, 'bad_inputs': self.bad_inputs}
+        vals = {'step': self.plant.k, 'status': self.status, 'mode': self.mode,
+                'bad_inputs': self.bad_inputs}
         if self.mode == 'realtime':
-            vals.update({'missed': self.missed, 'watchdog': self.watchdog_on})
+            vals.update({'missed': self.missed, 'watchdog': self.watchdog_on,
+                         'states_dropped': self.dropped})
         level = DiagnosticStatus.WARN if self.watchdog_on else DiagnosticStatus.OK
         self.diag.publish(level, 'watchdog engaged' if self.watchdog_on else 'running', vals)
 
@@ -225,7 +237,8 @@ class PlantSim(Node):
             lat = np.asarray(self.latency)
             data = {'steps': self.plant.k, 'missed': self.missed_flags,
                     'missed_count': self.missed, 'latency_s': lat.tolist(),
-                    'watchdog': self.watchdog_events, 'bad_inputs': self.bad_inputs}
+                    'watchdog': self.watchdog_events, 'bad_inputs': self.bad_inputs,
+                    'state_drop': self.g['graph.state_drop'], 'states_dropped': self.dropped}
             with open(path, 'w') as fh:
                 json.dump(data, fh)
 

@@ -1,9 +1,13 @@
 """reference_model: r(t) and the reference-model output y_m (and derivatives).
 
 Lockstep: publishes reference/state for steps up to the plant's step plus
-graph.reference_window (it follows plant/state). Realtime: a wall-clock timer
-at dt (no subscription), half a period ahead of the plant's: reference k is
-published at (k - 1/2) dt after the start signal.
+graph.reference_window (it follows plant/state). Realtime: the reference is a
+function of time alone, so it is published ahead on the wall clock (no
+subscription): W = min(graph.reference_window, REALTIME_WINDOW) steps at the
+start signal, then, every W/2 periods, the steps up to W ahead of the wall
+clock's step, so reference k is out at least W/2 periods before plant state k
+(one wake of this node, and of its subscribers, every W/2 steps instead of one
+per step; the controller's reference queue holds W + a margin).
 """
 from __future__ import annotations
 
@@ -11,8 +15,18 @@ from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
 from ..systems import system_of
+
+#: realtime: the most steps published ahead of the wall clock (see the module docstring)
+REALTIME_WINDOW = 20
+
+
+def realtime_window(g) -> int:
+    """W of the module docstring, from the graph parameters."""
+    return max(2, min(int(g['graph.reference_window']), REALTIME_WINDOW))
+from .intra import create_publisher, create_subscription
 from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
-                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns)
+                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns,
+                     wall)
 
 
 class ReferenceModelNode(Node):
@@ -27,7 +41,9 @@ class ReferenceModelNode(Node):
         self.mode = self.g['graph.mode']
         self.ref = system.reference(self.scn)
         qos = control_qos(self.mode)
-        self.pub = self.create_publisher(ReferenceState, 'reference/state', qos)
+        self.window = realtime_window(self.g) if self.mode == 'realtime' else \
+            self.g['graph.reference_window']
+        self.pub = create_publisher(self, ReferenceState, 'reference/state', qos)
         self.diag = Diagnostics(self)
         self.plant_k = 0
         self.recent = {}
@@ -35,7 +51,7 @@ class ReferenceModelNode(Node):
             # lockstep paces the window on the plant's step; realtime runs on the timer alone
             # (following every state there cost the plant a delivery and this node a wake-up
             # per step for nothing)
-            self.create_subscription(PlantState, 'plant/state', self._plant, qos)
+            create_subscription(self, PlantState, 'plant/state', self._plant, qos)
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         if not self.g['graph.wait_for_start']:
             self.gate.start_now()
@@ -62,17 +78,22 @@ class ReferenceModelNode(Node):
         if self.mode == 'lockstep':
             self._fill()
         else:
-            # half a period ahead of the plant: reference k goes out at (k - 1/2) dt after the
-            # start, so it is there when plant state k is (the plant's tick k is at k dt), and
-            # the two timers do not wake at the same instant on a machine with few cores
-            self._publish_next()
+            self.t_start = wall()
+            self._ahead()
+            # half a period off the plant's ticks (k dt), so the two do not wake together
             self._lead = create_timer(self, 0.5 * self.scn.dt, self._begin_periodic)
         create_timer(self, 1.0, lambda: self.diag.publish(0, 'ok', {'step': self.ref.k}))
 
+    def _ahead(self) -> None:
+        """Realtime: publish up to W steps ahead of the wall clock's step."""
+        k_wall = int((wall() - self.t_start) / self.scn.dt)
+        while self.ref.k < k_wall + self.window:
+            self._publish_next()
+
     def _begin_periodic(self) -> None:
         self._lead.cancel()
-        self._publish_next()
-        create_timer(self, self.scn.dt, self._publish_next)
+        self._ahead()
+        create_timer(self, 0.5 * self.window * self.scn.dt, self._ahead)
 
     def _plant(self, msg: PlantState) -> None:
         if self.mode != 'lockstep' or not self.gate.started:
