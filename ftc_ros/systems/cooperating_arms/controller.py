@@ -37,6 +37,14 @@ a failed actuator keep adapting ("virtually", as the paper says); the
 estimates of pattern p for an actuator j that fails in p never move (their
 regressor row is zero).
 
+Elapsed time (realtime, a late or lost plant state): when the step computed
+is k = k_last + m, m > 1, :func:`arms_catch_up` first advances the estimates
+over the (m - 1) dt in which the plant held v_k_last, with the signals of
+step k held (the newest error, which already shows the held command), by one
+normalised (backward-Euler) step of eq. (14)-(16) that is bounded for any
+gap; then step k runs as always. The law has no other time-integrating state.
+Elapsed time comes from step counters (docs/cooperating_arms.md, "Elapsed time").
+
 Baseline (``computed_torque``): failure-unaware computed-torque control with
 the true model and the same gains, the torque distributed over all n m
 actuators by the pseudo-inverse of E^T:
@@ -189,6 +197,97 @@ def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, la
                     - (h0 * kk[0] * r[0] + h1 * kk[1] * r[1] + h2 * kk[2] * r[2]))
         v[j] = acc
     return STATUS_OK
+
+
+@njit
+def arms_catch_up(h, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, k0, live,
+                  theta, rho, kh, g_theta, g_rho, g_k):
+    """Advance the estimates over h seconds in which no step was computed (a late or lost state).
+
+    The plant held the last command meanwhile. The signals passed (x, ym, ymd,
+    ymdd of the step about to be computed, from which r_z, E, Y_z, H_p follow)
+    are held over h (rectangle rule at the end of the gap). With
+    phi_j the regressor of actuator j (v_j = phi_j^T Theta_j, Theta_j = all
+    theta_jp, rho_jp, K_jp), eq. (14)-(16) read Theta_j' = -Gamma phi_j s_j,
+    s_j = E_(j) r_z. One backward-Euler step of that law for the quasi-static
+    closed loop of eq. (17)/(20), K_0 r_z = sum_j E_(j)^T delta v_j:
+
+        q_j = phi_j^T Gamma phi_j = sum_p ( |Gamma_theta^1/2 H_p[j] Y_z|^2
+              + sum_l (Gamma_rho,l + gamma_K,l r_zl^2) H_p[j, l]^2 )
+        S   = sum_j q_j E_(j)^T E_(j)                          (3 x 3)
+        r'  = (K_0 + h S)^-1 K_0 r_z                          (the error after the update)
+
+    then eq. (14)-(16) over h with E_(j) r' in place of E_(j) r_z. First order
+    consistent (r' = r_z + O(h)) and bounded for any h: the task force the step
+    adds, E^T delta v, has |K_0^-1/2 E^T delta v| <= |K_0^1/2 r_z|, and
+    |delta Theta_j| <= |Gamma phi_j| |E_(j) S^+ K_0^1/2| |K_0^1/2 r_z|
+    (docs/cooperating_arms.md, "Elapsed time"). Returns a STATUS_* code of the
+    kinematics at the held pose (nothing moves when it is not ok or h <= 0).
+    """
+    if not h > 0.0:
+        return STATUS_OK
+    N = lengths.shape[0] * lengths.shape[1]
+    Np = live.shape[0]
+    nt = theta.shape[2]
+    r = np.empty(3)
+    E = np.empty((N, 3))
+    Yz = np.empty((3, nt))
+    st = _task_terms(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, r, E, Yz)
+    if st != STATUS_OK:
+        return st
+    Hp = np.empty((Np, N, 3))
+    pattern_pinv(E, live, Hp)
+    # q_j = phi_j^T Gamma phi_j over every pattern and every estimate kind of actuator j
+    q = np.zeros(N)
+    for j in range(N):
+        acc = 0.0
+        for p in range(Np):
+            if live[p, j] == 0.0:
+                continue
+            for c in range(nt):
+                zc = Hp[p, j, 0] * Yz[0, c] + Hp[p, j, 1] * Yz[1, c] + Hp[p, j, 2] * Yz[2, c]
+                acc += g_theta[c] * zc * zc
+            for a in range(3):
+                acc += (g_rho[a] + g_k[a] * r[a] * r[a]) * Hp[p, j, a] * Hp[p, j, a]
+        q[j] = acc
+    # r' = (K_0 + h S)^-1 K_0 r_z, S = E^T diag(q) E
+    A = np.empty((3, 3))
+    Ai = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            acc = 0.0
+            for j in range(N):
+                acc += q[j] * E[j, a] * E[j, b]
+            A[a, b] = h * acc
+        A[a, a] += k0[a]
+    if inv3(A, Ai) == 0.0:
+        return st
+    rp = np.empty(3)
+    for a in range(3):
+        rp[a] = Ai[a, 0] * k0[0] * r[0] + Ai[a, 1] * k0[1] * r[1] + Ai[a, 2] * k0[2] * r[2]
+    z = np.empty(nt)
+    for j in range(N):
+        gs = h * (E[j, 0] * rp[0] + E[j, 1] * rp[1] + E[j, 2] * rp[2])     # h E_(j) r'
+        for p in range(Np):
+            if live[p, j] == 0.0:
+                continue
+            h0 = Hp[p, j, 0]
+            h1 = Hp[p, j, 1]
+            h2 = Hp[p, j, 2]
+            th_jp = theta[j, p]
+            rh = rho[j, p]
+            kk = kh[j, p]
+            for c in range(nt):
+                z[c] = h0 * Yz[0, c] + h1 * Yz[1, c] + h2 * Yz[2, c]
+            for c in range(nt):
+                th_jp[c] -= gs * g_theta[c] * z[c]                  # eq. (14)
+            rh[0] += gs * g_rho[0] * h0                            # eq. (15)
+            rh[1] += gs * g_rho[1] * h1
+            rh[2] += gs * g_rho[2] * h2
+            kk[0] += gs * g_k[0] * h0 * r[0]                        # eq. (16)
+            kk[1] += gs * g_k[1] * h1 * r[1]
+            kk[2] += gs * g_k[2] * h2 * r[2]
+    return st
 
 
 @njit
@@ -439,6 +538,11 @@ class ArmsController:
         self.adapt = bool(adapt)
         self.k = 0
         self.status = STATUS_OK
+        # realtime gaps: periods elapsed since the last computed step beyond its own dt,
+        # caught up at the next step (:meth:`advance_to`); step of the last computed step
+        # (-1: none yet)
+        self.pending = 0
+        self.k_last = -1
 
     @property
     def N(self) -> int:
@@ -479,16 +583,52 @@ class ArmsController:
         ymd = np.asarray(ymd, dtype=float)
         ymdd = np.asarray(ymdd, dtype=float)
         if self.kind_id == KIND_ADAPTIVE:
+            if self.pending > 0:
+                # the periods the plant held the last command: estimates first, with the
+                # signals of this step (:func:`arms_catch_up`)
+                if self.adapt:
+                    arms_catch_up((self.pending * self.dt_ns) / 1e9, x, ym, ymd, ymdd, md.geo,
+                                  md.lengths, md.gravity, md.sing_tol, self.lam, self.k0,
+                                  self.live, self.theta, self.rho, self.kh, self.g_theta,
+                                  self.g_rho, self.g_k)
+                self.pending = 0
             self.status = arms_adaptive_step(
                 self.dt, x, ym, ymd, ymdd, md.geo, md.lengths, md.gravity, md.sing_tol,
                 self.lam, self.live, self.theta, self.rho, self.kh, self.g_theta, self.g_rho,
                 self.g_k, self.adapt, v)
         else:
+            self.pending = 0
             self.status = arms_computed_torque_step(
                 x, ym, ymd, ymdd, md.geo, md.lengths, md.gravity, md.sing_tol, self.lam,
                 self.k0, self.theta_true, v)
+        self.k_last = self.k
         self.k += 1
         return v
+
+    def advance_to(self, k: int) -> int:
+        """Make k the next step to compute, accounting for the periods k - self.k skipped.
+
+        Elapsed time from step counters only. The last computed step advanced
+        the estimates over its own dt; over the other (k - self.k) dt the plant
+        held its command. Those periods are added to :attr:`pending`, and the
+        next :meth:`step` first advances the estimates over pending * dt by the
+        normalised step of :func:`arms_catch_up`, with that step's signals
+        held, then computes as always. Before the first computed step nothing
+        is caught up (the controller was not running). k == self.k does nothing
+        (calling it every step is the fixed-step law bit for bit); k < self.k
+        raises ValueError (a controller never goes backwards). Returns the
+        periods skipped.
+        """
+        k = int(k)
+        if k < self.k:
+            raise ValueError(f'controller: asked for step {k}, but steps up to {self.k - 1} '
+                             f'are already computed (a controller does not go backwards)')
+        n = k - self.k
+        if n > 0:
+            if self.k_last >= 0:
+                self.pending += n
+            self.k = k
+        return n
 
 
 def mode_label(names: Sequence[str], modes: Sequence[int]) -> str:

@@ -34,7 +34,7 @@ from ...core.actuators import (FAILED_MODES, HARD_OVER, LOCK_IN_PLACE, LOSS_OF_E
 from ...core.blocks import drive_blocks, failure_records, log_actuation
 from ...core.system import StateArrays
 from .controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
-                              arms_adaptive_step, arms_computed_torque_step,
+                              arms_adaptive_step, arms_catch_up, arms_computed_torque_step,
                               arms_estimate_norms, build_pattern_set, failure_label,
                               path_jacobians)
 from ...core.jit import njit
@@ -354,7 +354,7 @@ class ArmsControllerRole(StateArrays):
     inputs = ('x', 'y', 'y_dot', 'r', 'y_m', 'y_m_dot', 'y_m_ddot')
     outputs = ('v', 'e')
     STATE = ('c.theta', 'c.rho', 'c.kh')
-    SCALARS = ('c.k', 'c.adapt')
+    SCALARS = ('c.k', 'c.adapt', 'c.pending', 'c.k_last')
 
     def __init__(self, scn, kind: Optional[str] = None):
         model = build_model(scn)
@@ -362,6 +362,13 @@ class ArmsControllerRole(StateArrays):
         self.kind = self.c.kind
         adaptive = self.c.kind_id == KIND_ADAPTIVE
         self.estimate_names = self.c.estimate_names if adaptive else []
+        if adaptive:
+            # compile (or load) the catch-up kernel now, not at the first late state:
+            # h = 0 changes nothing
+            c, md, z3 = self.c, model, np.zeros(3)
+            arms_catch_up(0.0, np.zeros(6), z3, z3, z3, md.geo, md.lengths, md.gravity,
+                          md.sing_tol, c.lam, c.k0, c.live, c.theta, c.rho, c.kh, c.g_theta,
+                          c.g_rho, c.g_k)
 
     @property
     def k(self) -> int:
@@ -376,8 +383,18 @@ class ArmsControllerRole(StateArrays):
         return v, x[0:3] - y_m
 
     def set_step(self, k: int) -> None:
-        """Realtime: the step of the state about to be used (the law does not depend on k)."""
-        self.c.k = int(k)
+        """Realtime: k is the step of the state about to be used (steps may be skipped).
+
+        Skipped steps are recorded (:meth:`ArmsController.advance_to`) and caught
+        up by the next :meth:`step`: over the (k - k_next) dt, with k_next =
+        :attr:`k` the step expected next, the plant held the last command, and
+        the estimates advance by the normalised step of :func:`arms_catch_up`
+        with the signals of step k held, before step k runs as always (elapsed
+        time from step counters). k == k_next changes nothing, so
+        calling it every step gives the fixed-step law bit for bit. k < k_next
+        raises ValueError: the controller never goes backwards.
+        """
+        self.c.advance_to(k)
 
     def estimate_norms(self) -> np.ndarray:
         """||theta_j||, ||rho_j||, ||K_j|| per actuator (empty for computed torque)."""
