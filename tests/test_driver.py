@@ -67,3 +67,21 @@ def test_bad_arguments_are_refused_by_name():
         StepSync('lockstep', ('a',), 'b')
     with pytest.raises(ValueError, match='late'):
         StepSync('lockstep', ('a',), 'a', late='maybe')
+
+
+def test_realtime_inputs_far_ahead_of_a_lagging_trigger_are_kept():
+    """The reference runs ahead on the wall clock; a plant lagging behind it still finds its
+    step's reference (a trim relative to the newest reference once dropped them all)."""
+    s = StepSync('realtime', ('state', 'reference'), trigger='state', keep=40)
+    for j in range(0, 120):                 # 120 references out, the plant still at 0..
+        s.offer('reference', j, f'r{j}', 0)
+    for k in range(0, 60):
+        verdict, got = s.offer('state', k, f'x{k}', k)
+        assert verdict == READY and got['reference'] == f'r{k}', (k, got)
+    # a lost reference: the newest one before the step is used, never one ahead of it
+    s = StepSync('realtime', ('state', 'reference'), trigger='state', keep=4)
+    for j in (0, 1, 2, 5, 6):
+        s.offer('reference', j, f'r{j}', 0)
+    assert s.offer('state', 3, 'x3', 0)[1]['reference'] == 'r2'
+    assert s.offer('state', 4, 'x4', 4)[1]['reference'] == 'r2'
+    assert s.offer('state', 5, 'x5', 5)[1]['reference'] == 'r5'

@@ -62,32 +62,53 @@ def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     assert metrics['status'] == 'ok' and metrics['mode'] == 'lockstep'
 
 
-# realtime runs depend on the machine's scheduling: on a loaded 2-core machine a late
-# period or two can raise a failure peak; a second and third try are allowed
-@pytest.mark.flaky(reruns=2)
-def test_realtime_100hz_tracks_like_offline(tmp_path, domain_id):
+@pytest.fixture
+def busy_cpu():
+    """A competing load: a busy process pinned to one CPU this process may use, killed after."""
+    cpus = sorted(os.sched_getaffinity(0))
+    hog = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+    try:
+        os.sched_setaffinity(hog.pid, {cpus[-1]})
+        yield cpus[-1]
+    finally:
+        hog.kill()
+        hog.wait()
+
+
+#: the realtime tracking runs: as they are, with a fifth of the plant states lost in
+#: transport (graph.state_drop), and beside a busy process on one of the two CPUs
+REALTIME_CASES = {'plain': [], 'state_drop': ['graph.state_drop=0.2', 'graph.seed=7'],
+                  'busy_cpu': []}
+
+
+@pytest.mark.parametrize('case', list(REALTIME_CASES))
+def test_realtime_200hz_tracks_like_offline(case, tmp_path, domain_id, request):
+    """Five node processes at 200 Hz follow the offline run through two failures.
+
+    No reruns: a late or lost plant state is integrated over (the controller catches up
+    over the elapsed steps, docs/kamali2017.md), so missed periods cost accuracy, not
+    stability. Gamma_1 = 250 is the paper's gain for dt = 5e-4; at dt = 0.005 its discrete
+    law has no margin left for a held command (a realtime run with it diverged here), so
+    Gamma = (50, 10), and the offline run it is compared with uses the same settings.
+    """
+    if case == 'busy_cpu':
+        request.getfixturevalue('busy_cpu')
     out = tmp_path / 'rt'
-    # The rate and the gain are the machine's and the law's: five node processes on two
-    # cores need 2-3 ms a period (median) and up to 10-30 ms when the host stalls, so at
-    # 200 Hz 1-30 % of the periods came late here and the run diverged in 3 of 3 tries on
-    # a fresh clone (the realtime-grade graph is its own issue); at 100 Hz a period has
-    # room. Gamma_1 = 250 is the paper's gain for dt = 5e-4: at dt = 0.01 the discrete law
-    # diverges even offline, Gamma = (50, 10) is stable there (offline max |u| 11); the
-    # offline run it is compared with uses the same settings.
-    sets = ['scenario.duration=30.0', 'scenario.dt=0.01', 'failures.times=[10.0, 20.0]',
+    sets = ['scenario.duration=40.0', 'scenario.dt=0.005', 'failures.times=[10.0, 20.0]',
             'controller.gamma=[50.0, 10.0]']
+    graph_sets = REALTIME_CASES[case]
     proc = ftc_ros('run', KAMALI, '--mode', 'realtime', '--out', out, '--no-baselines',
-                   '--domain-id', domain_id, *[a for s in sets for a in ('--set', s)])
+                   '--domain-id', domain_id,
+                   *[a for s in sets + graph_sets for a in ('--set', s)])
     assert proc.returncode == 0, proc.stdout + proc.stderr
     scn = load_scenario(KAMALI, sets)
     rt = json.loads((out / 'report' / 'metrics.json').read_text())
     off = compute_metrics(run_offline(scn))
-    timing = rt.get('timing')     # in the messages: a late period explains a high peak
+    timing = rt.get('timing')     # in the messages: late periods explain a high peak
     assert rt['status'] == 'ok' and rt['verdict']['bounded'], (rt['status'], timing)
     assert len(rt['failures']) == 2
-    # a late period holds the command for longer: a failure's peak may grow, within a
-    # factor of the offline one (with a floor for the small second peak), and the loop
-    # settles back to the offline run's final error
+    # late periods hold the command for longer: a failure's peak may grow, within a factor
+    # of the offline one (with a floor for the small second peak), and the loop settles
     for f_rt, f_off in zip(rt['failures'], off['failures']):
         limit = max(3.0 * f_off['peak_error'], 0.5)
         assert f_rt['peak_error'] < limit, (f_rt['peak_error'], f_off['peak_error'], timing)
@@ -95,6 +116,13 @@ def test_realtime_100hz_tracks_like_offline(tmp_path, domain_id):
         (rt['final_error'], off['final_error'], timing)
     # the report carries the loop timing (figures, not asserted: tests do not time)
     assert rt['timing']['latency_samples'] > 1000 and 'missed_fraction' in rt['timing']
+    data = json.loads((out / 'timing.json').read_text())
+    if case == 'state_drop':
+        # the knob did what it says: about a fifth of the states never left the plant
+        share = data['states_dropped'] / data['steps']
+        assert 0.15 < share < 0.25, share
+    else:
+        assert data['states_dropped'] == 0
 
 
 def test_realtime_controller_killed_watchdog_engages(tmp_path, domain_id):
@@ -385,3 +413,25 @@ def test_node_shuts_down_cleanly_on_signal(exe, sig, procs, domain_id):
     assert p.wait(20) == 0
     text = p.log.read_text()
     assert 'Traceback' not in text and 'Error' not in text, text
+
+
+@pytest.mark.parametrize('mode,value', [('lockstep', '0.2'), ('realtime', '1.0'),
+                                        ('realtime', '-0.1'), ('realtime', 'nan'),
+                                        ('offline', '0.2')])
+def test_state_drop_is_refused_in_lockstep_and_out_of_range(mode, value, tmp_path):
+    """Refused before any node starts, with a message naming graph.state_drop."""
+    out = tmp_path / 'o'
+    proc = ftc_ros('run', KAMALI, '--mode', mode, '--out', out, '--no-baselines',
+                   '--set', f'graph.state_drop={value}', timeout=120)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'graph.state_drop' in proc.stderr, proc.stderr
+    assert not out.exists()
+
+
+def test_plant_refuses_state_drop_in_lockstep(tmp_path, domain_id):
+    """The node applies the same rule (a node started by hand, not by ftc-ros run)."""
+    proc = subprocess.run([node_exe('plant_sim'), '--ros-args', '--params-file', str(KAMALI),
+                           '-p', 'graph.state_drop:=0.2'], capture_output=True, text=True,
+                          timeout=120, env=dict(os.environ))
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'graph.state_drop' in proc.stdout + proc.stderr

@@ -38,6 +38,9 @@ STALE = 'stale'
 class StepSync:
     """Inputs by step, the output cache, and the verdict for each arriving message."""
 
+    #: realtime: the most messages of one non-trigger input held (when no trigger comes)
+    HELD_MAX = 10_000
+
     def __init__(self, mode: str, inputs: Sequence[str], trigger: str, keep: int = 20,
                  late: str = 'drop'):
         if late not in ('drop', 'take'):
@@ -91,8 +94,8 @@ class StepSync:
         if name != self.trigger:
             held = self.held[name]
             held[step] = value
-            if len(held) > 2 * self.keep:
-                for old in [j for j in held if j < step - self.keep]:
+            if len(held) > self.HELD_MAX:     # no trigger for long: keep the newest ones
+                for old in sorted(held)[:len(held) - self.HELD_MAX]:
                     del held[old]
             return WAIT, None
         if step < nxt and self.late == 'drop':
@@ -109,6 +112,12 @@ class StepSync:
             if v is None:
                 return WAIT, None
             got[n] = v
+            # inputs of steps before k are not needed any more (the one used is kept: the
+            # fallback of a later step whose own input is lost); those ahead of k stay
+            if len(held) > self.keep:
+                for old in [j for j in held if j < step]:
+                    del held[old]
+                held.setdefault(step, v)
         return READY, got
 
     def retry(self, next_step: int) -> Tuple[str, Optional[Dict[str, Any]]]:
