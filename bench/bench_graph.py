@@ -25,8 +25,16 @@ directory and ROS domain, and prints:
   share of CPU time the hypervisor stole from this VM during it (``steal``,
   /proc/stat): the figures depend on what else the machine, and its host, runs.
 
-The project's floors (a benchmark, not a test): lockstep >= 500 steps/s,
-realtime at 200 Hz with <= 1 % missed periods; the last lines say which hold.
+Then, unless ``--no-stress``, the five-process 200 Hz run again with
+``graph.state_drop=0.2`` and beside a busy process pinned to one CPU, their
+failure peaks against the offline run's.
+
+The floors of issue 10 (a benchmark, not a test; README, "Benchmarks"): lockstep
+composed >= 1500 steps/s and >= 2x the five processes of the same bench run,
+five processes >= 800 steps/s, realtime five processes at 200 Hz <= 1 % missed
+and <= 1.5 ms of CPU per step (all nodes summed), composed at 500 Hz <= 1 %
+missed (1 kHz printed), the stressed 200 Hz runs bounded with failure peaks
+<= 2x offline; the last lines say which hold.
 """
 from __future__ import annotations
 
@@ -51,8 +59,9 @@ from ftc_ros.launch import NODES, run_graph  # noqa: E402
 from ftc_ros.scenario import load_scenario  # noqa: E402
 
 KAMALI = ROOT / 'config' / 'kamali2017.yaml'
-FLOOR_LOCKSTEP = 500.0          # steps/s
-FLOOR_MISSED_200HZ = 0.01       # missed-period fraction at 200 Hz
+FLOOR_LOCKSTEP = 800.0          # steps/s, five processes, Kamali at dt 5e-4
+FLOOR_LOCKSTEP_COMPOSED = 1500.0
+GOAL_LOCKSTEP_COMPOSED = 5000.0
 _TICK = os.sysconf('SC_CLK_TCK')
 _START_LINE = re.compile(r'\]: start$', re.M)
 
@@ -158,9 +167,26 @@ def _domain(i: int) -> int:
     return 1 + (os.getpid() * 13 + i * 7) % 101
 
 
+class BusyCpu:
+    """A competing load: a busy process pinned to one CPU this process may use."""
+
+    def __enter__(self):
+        import subprocess
+        self.cpu = sorted(os.sched_getaffinity(0))[-1]
+        self.proc = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+        os.sched_setaffinity(self.proc.pid, {self.cpu})
+        return self
+
+    def __exit__(self, *exc):
+        self.proc.kill()
+        self.proc.wait()
+
+
 def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path],
-             compose: bool = False) -> dict:
+             compose: bool = False, graph_params: Optional[dict] = None,
+             busy: bool = False) -> dict:
     """One run_graph call in a temporary directory; the figures of the run."""
+    import contextlib
     scn = load_scenario(KAMALI, sets)
     ctx = tempfile.TemporaryDirectory(prefix='bench_graph_') if keep is None else None
     base = Path(ctx.name) if ctx else keep / f'{i:02d}_{label}'
@@ -171,12 +197,18 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     c0 = cpu_counters()
     mon.start()
     try:
-        metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False,
-                            compose=compose)
+        with BusyCpu() if busy else contextlib.nullcontext():
+            metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False,
+                                compose=compose, graph_params=graph_params)
     finally:
         mon.stop_flag.set()
         mon.join(2.0)
-    fig = {'label': label + (' composed' if compose else ''), 'mode': mode, 'dt': scn.dt,
+    extra = ''.join([' composed' if compose else '', ' busy CPU' if busy else '',
+                     ''.join(f' {k}={v}' for k, v in (graph_params or {}).items()
+                             if k != 'graph.seed')])
+    fig = {'label': label + extra, 'extra': extra, 'mode': mode, 'dt': scn.dt,
+           'peaks': [f['peak_error'] for f in metrics.get('failures', [])],
+           'scenario': scn,
            'compose': compose, 'load_before': la0,
            'load_after': loadavg(), 'status': metrics.get('status'),
            'message': metrics.get('message', ''), 'run': metrics['run'], 'cpu': mon.table(),
@@ -228,7 +260,18 @@ def _cpu_lines(fig: dict) -> List[str]:
     total = sum(v[1] for v in fig['cpu'].values() if np.isfinite(v[1]))
     lines.append(f'    {"total":20s} {"":17s}run {total:6.2f} s ({100 * total / wall:5.1f} % '
                  f'of a core; {os.cpu_count()} cores)')
+    steps = fig.get('steps') or fig['run'].get('steps') or 0
+    if steps:
+        lines.append(f'    CPU per step (the nodes, all summed): '
+                     f'{1e3 * node_cpu_per_step(fig):.2f} ms')
     return lines
+
+
+def node_cpu_per_step(fig: dict) -> float:
+    """CPU seconds of the node processes (not the launcher) per step of the run."""
+    steps = fig.get('steps') or fig['run'].get('steps') or 1
+    cpu = sum(v[1] for n, v in fig['cpu'].items() if n != '(launcher)' and np.isfinite(v[1]))
+    return cpu / steps
 
 
 def print_lockstep(fig: dict) -> None:
@@ -252,7 +295,7 @@ def print_realtime(fig: dict) -> None:
     hz = 1.0 / fig['dt']
     lat = fig.get('latency_ms', (np.nan,) * 3)
     per = fig.get('period_ms', (np.nan,) * 4)
-    tag = ' composed' if fig['compose'] else ''
+    tag = fig['extra']
     print(f'realtime {hz:5.0f} Hz{tag}: {fig.get("steps", 0)} steps, missed '
           f'{fig.get("missed", 0)} ({100 * fig.get("missed_fraction", np.nan):.2f} %), '
           f'latency median/p99/max {lat[0]:.3f}/{lat[1]:.3f}/{lat[2]:.1f} ms '
@@ -274,9 +317,13 @@ def print_realtime(fig: dict) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--lockstep-steps', type=int, default=5000)
-    ap.add_argument('--lockstep-dt', type=float, default=0.002)
-    ap.add_argument('--rates', default='200,500,1000', help='realtime rates in Hz')
+    ap.add_argument('--lockstep-steps', type=int, default=20000)
+    ap.add_argument('--lockstep-dt', type=float, default=0.0005)
+    ap.add_argument('--rates', default='200,500,1000',
+                    help='realtime rates in Hz (five processes: 200 Hz only, with '
+                         '--compose both)')
+    ap.add_argument('--no-stress', action='store_true',
+                    help='skip the 200 Hz runs with graph.state_drop=0.2 and with a busy CPU')
     ap.add_argument('--rt-seconds', type=float, default=15.0)
     ap.add_argument('--repeat', type=int, default=1, help='lockstep runs')
     ap.add_argument('--executor', choices=['events', 'single'], default=None,
@@ -318,31 +365,80 @@ def main(argv=None) -> int:
         for hz in [float(h) for h in args.rates.split(',') if h.strip()]:
             sets = [f'scenario.dt={1.0 / hz:g}', f'scenario.duration={dur}',
                     f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
-            for compose in {'off': [False], 'on': [True], 'both': [False, True]}[args.compose]:
+            composes = {'off': [False], 'on': [True], 'both': [False, True]}[args.compose]
+            if args.compose == 'both' and abs(hz - 200.0) > 1e-6:
+                composes = [True]           # five processes: the 200 Hz floor only
+            for compose in composes:
                 fig = run_once(f'rt{hz:g}', sets, 'realtime', i, args.keep, compose)
                 i += 1
                 print_realtime(fig)
                 rts.append(fig)
-    print('floors:')
-    for compose in (False, True):
-        runs = [f for f in lock if f['compose'] == compose]
-        if runs:
-            best = max(f['run']['steps_per_s'] for f in runs)
-            print(f'  lockstep{" composed" if compose else ""} >= {FLOOR_LOCKSTEP:.0f} '
-                  f'steps/s: {best:.0f} ({"met" if best >= FLOOR_LOCKSTEP else "MISSED"})')
-    multi = [f['run']['steps_per_s'] for f in lock if not f['compose']]
-    comp = [f['run']['steps_per_s'] for f in lock if f['compose']]
-    if multi and comp:
-        print(f'  composed / five processes (medians, this bench run): '
-              f'{np.median(comp) / np.median(multi):.2f} x')
-    for f in rts:
-        if abs(1.0 / f['dt'] - 200.0) < 1e-6 and 'missed_fraction' in f:
-            mf = f['missed_fraction']
-            print(f'  realtime 200 Hz{" composed" if f["compose"] else ""} missed <= '
-                  f'{100 * FLOOR_MISSED_200HZ:.0f} %: '
-                  f'{100 * mf:.2f} % ({"met" if mf <= FLOOR_MISSED_200HZ else "MISSED"})')
+        if not args.no_stress and args.compose != 'on':
+            sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
+                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
+            for gp, busy in (({'graph.state_drop': 0.2, 'graph.seed': 7}, False), (None, True)):
+                fig = run_once('rt200', sets, 'realtime', i, args.keep, False, gp, busy)
+                i += 1
+                print_realtime(fig)
+                rts.append(fig)
+    print_floors(lock, rts)
     print(f'load at the end {loadavg()}')
     return 0
+
+
+def _verdict(ok: bool) -> str:
+    return 'met' if ok else 'MISSED'
+
+
+def print_floors(lock: List[dict], rts: List[dict]) -> None:
+    """The issue's floors (README, "Benchmarks"): which hold in this bench run."""
+    print('floors (steal share per run above):')
+    multi = [f['run']['steps_per_s'] for f in lock if not f['compose']]
+    comp = [f['run']['steps_per_s'] for f in lock if f['compose']]
+    if comp:
+        best = max(comp)
+        print(f'  lockstep composed >= {FLOOR_LOCKSTEP_COMPOSED:.0f} steps/s: {best:.0f} '
+              f'({_verdict(best >= FLOOR_LOCKSTEP_COMPOSED)}; goal {GOAL_LOCKSTEP_COMPOSED:.0f})')
+    if multi:
+        best = max(multi)
+        print(f'  lockstep five processes >= {FLOOR_LOCKSTEP:.0f} steps/s: {best:.0f} '
+              f'({_verdict(best >= FLOOR_LOCKSTEP)})')
+    if multi and comp:
+        ratio = np.median(comp) / np.median(multi)
+        print(f'  composed / five processes >= 2 (medians, this bench run): {ratio:.2f} x '
+              f'({_verdict(ratio >= 2.0)})')
+    plain = [f for f in rts if not f['extra'].replace(' composed', '')]
+    for f in plain:
+        hz = 1.0 / f['dt']
+        if 'missed_fraction' not in f:
+            continue
+        mf = f['missed_fraction']
+        if not f['compose'] and abs(hz - 200.0) < 1e-6:
+            print(f'  realtime five processes 200 Hz missed <= 1 %: {100 * mf:.2f} % '
+                  f'({_verdict(mf <= 0.01)})')
+            cps = node_cpu_per_step(f)
+            print(f'  CPU per step, five processes, 200 Hz <= 1.5 ms: {1e3 * cps:.2f} ms '
+                  f'({_verdict(cps <= 1.5e-3)})')
+        if f['compose'] and abs(hz - 500.0) < 1e-6:
+            print(f'  realtime composed 500 Hz missed <= 1 %: {100 * mf:.2f} % '
+                  f'({_verdict(mf <= 0.01)})')
+        if f['compose'] and abs(hz - 1000.0) < 1e-6:
+            print(f'  (realtime composed 1 kHz missed: {100 * mf:.2f} %; goal <= 1 %)')
+    stressed = [f for f in rts if f['extra'].replace(' composed', '')]
+    if stressed:
+        from ftc_ros.report import compute_metrics
+        from ftc_ros.systems import system_of
+        scn = stressed[0]['scenario']
+        off = [fl['peak_error'] for fl in compute_metrics(system_of(scn).run_offline(scn))
+               ['failures']]
+        for f in stressed:
+            ratios = [p / o for p, o in zip(f['peaks'], off)] if len(f['peaks']) == len(off) \
+                else []
+            worst = max(ratios) if ratios else float('inf')
+            ok = f['status'] == 'ok' and worst <= 2.0
+            print(f'  realtime 200 Hz{f["extra"]}: status {f["status"]}, failure peaks / '
+                  f'offline {", ".join(f"{r:.2f}" for r in ratios) or "-"} (bounded and '
+                  f'<= 2x: {_verdict(ok)}; goal 1.3x)')
 
 
 if __name__ == '__main__':

@@ -11,8 +11,9 @@ process with SIGINT, and writes the report from the bag.
 Each run uses its own ROS_DOMAIN_ID (unless told one) and
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets it.
 
-The launcher itself watches the run by polling (every POLL_S) a depth-1
-subscription to plant/state and controller/status, not per message. With
+The launcher itself watches the run on /diagnostics (the plant's step and
+status, a controller error), polled every POLL_S: a subscriber to plant/state
+would make the nodes hand every step's messages to the middleware for it. With
 ``priority`` (or FTC_ROS_PRIORITY) ``nice`` or ``fifo`` the control chain's
 processes get a higher scheduling priority once every node is ready (off by
 default; see PRIORITIES).
@@ -29,11 +30,13 @@ from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
 from .bag import result_from_bag
+from .core.timebase import steps_for
+from .progress import Progress
 from .core.codes import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, RunResult
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
-POLL_S = 0.05
+POLL_S = 0.1
 #: how long the launcher waits for every node to report its endpoints matched (kernels are
 #: compiled before the nodes start, so this covers process start-up and discovery)
 STARTUP_TIMEOUT_S = 120.0
@@ -356,11 +359,14 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                                         reliability=ReliabilityPolicy.RELIABLE))
 
     def poll(timeout: float = 0.0) -> None:
-        for _ in range(8):      # one callback per spin_once
+        # one callback per spin_once (~0.5 ms each, even with nothing to do); /diagnostics
+        # brings ~6 messages a second
+        for _ in range(3):
             ex.spin_once(timeout_sec=timeout)
             timeout = 0.0
     status, message = STATUS_OK, ''
     injected = []
+    bar = None
     try:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
         while len(state['ready']) < len(NODES):
@@ -393,9 +399,13 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                              'message': resp.message, 'at_step': state['last']})
         limit = wall_limit or max(120.0, 20.0 * scn.duration)
         tolerated = set()
+        bar = Progress(steps_for(scn.duration, scn.dt_ns), scn.dt,
+                       desc=f'{mode}{" composed" if compose else ""}')
         while state['end'] is None and not state['ctrl_error']:
             time.sleep(POLL_S)
             poll()
+            if state['last'] is not None:
+                bar.update(state['last'])
             dead = [d for d in graph.dead() if d not in tolerated]
             if mode == 'realtime':
                 # realtime: the plant and the injector run on (watchdogs) when another dies
@@ -414,6 +424,9 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
             if time.monotonic() - t_matched > limit:
                 status, message = STATUS_ERROR, f'wall-time limit of {limit:.0f} s reached'
                 break
+        if state['end'] is not None:
+            bar.update(state['end'][1])
+        bar.close()
         if tolerated:
             status = STATUS_ERROR
         if state['ctrl_error']:
@@ -434,6 +447,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 except subprocess.TimeoutExpired:
                     pass
     finally:
+        if bar is not None:
+            bar.close()
         codes = graph.stop()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
@@ -478,11 +493,12 @@ def demo(out: Optional[str]) -> int:
     """The README's main job: the default system's demo through the node graph in lockstep.
 
     The registry's default system names its demo (:class:`ftc_ros.core.system.DemoSpec`):
-    a scenario file with overrides, so the run fits in about a minute, and the
-    scheduled failures to take out of the schedule and inject through the
-    injector's ``~/inject`` service while the run goes. The four nodes and the
-    recorder run as separate processes; bag, report (with the offline baselines
-    beside it) and run.json are written.
+    a scenario file with overrides and the scheduled failures to take out of the
+    schedule and inject through the injector's ``~/inject`` service while the run
+    goes. The five nodes run composed in one process (``DemoSpec.compose``) or as
+    five processes; bag, report (with the offline baselines beside it) and run.json
+    are written, and the bag is compared, bit for bit, with the offline run of the
+    same scenario (the line ``bit-identical to offline: ...``).
     """
     from .paths import find_config, prepare_out
     from .report import summary_text
@@ -492,17 +508,28 @@ def demo(out: Optional[str]) -> int:
     scn = load_scenario(find_config(spec.config), spec.sets)
     outp = prepare_out(out, 'demo')
     inj = ', '.join(f'{t:g} s' for t in spec.inject_at)
-    print(f'ftc_ros demo: {scn.name} through the node graph (lockstep): {spec.text}; '
-          f'{" ".join(spec.sets)}; failures at {inj} injected by service; out: {outp}')
-    metrics = run_graph(scn, outp, mode='lockstep', inject=spec.inject_at)
+    how = 'one composed process' if spec.compose else 'five processes'
+    print(f'ftc_ros demo: {scn.name} through the node graph (lockstep, {how}): {spec.text}; '
+          f'{" ".join(spec.sets)}; failures at {inj} injected by service; out: {outp}',
+          flush=True)
+    metrics = run_graph(scn, outp, mode='lockstep', inject=spec.inject_at,
+                        compose=spec.compose)
     print(summary_text(metrics))
+    from .core.result import first_difference
+    from .systems import system_of
+    graph_res = result_from_bag(outp / 'bag', scn, 'lockstep')
+    diff = first_difference(graph_res, system_of(scn).run_offline(scn))
+    same = diff is None
+    print(f'bit-identical to offline: {"yes" if same else "NO"} '
+          + (f'(y, u, e, v, x at all {graph_res.steps} steps)' if same else
+             f'({diff[0]} differs first at step {diff[1]})'))
     run = metrics['run']
     done = run['injected_by_service']
     print(f'graph: {run["steps"]} steps in {run["wall_s_run"]:.1f} s '
           f'({run["steps_per_s"]:.0f} steps/s, {run["wall_s_total"]:.0f} s with start-up); '
           f'by service: {done[0]["message"] if done else "-"}')
     print(f'bag:    {outp / "bag"}\nreport: {outp / "report"}')
-    return 0 if metrics.get('status') == 'ok' else 1
+    return 0 if metrics.get('status') == 'ok' and same else 1
 
 
 if __name__ == '__main__':

@@ -70,8 +70,10 @@ def test_bad_arguments_are_refused_by_name():
 
 
 def test_realtime_inputs_far_ahead_of_a_lagging_trigger_are_kept():
-    """The reference runs ahead on the wall clock; a plant lagging behind it still finds its
-    step's reference (a trim relative to the newest reference once dropped them all)."""
+    """A plant lagging behind the reference's wall clock still finds its step's reference.
+
+    (A trim relative to the newest reference once dropped them all.)
+    """
     s = StepSync('realtime', ('state', 'reference'), trigger='state', keep=40)
     for j in range(0, 120):                 # 120 references out, the plant still at 0..
         s.offer('reference', j, f'r{j}', 0)

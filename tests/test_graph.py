@@ -9,12 +9,12 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from conftest import KAMALI, node_exe
 from ftc_ros.systems.kamali.engine import run_offline
 from ftc_ros.bag import result_from_bag
+from ftc_ros.core.result import first_difference
 from ftc_ros.report import compute_metrics
 from ftc_ros.scenario import load_scenario
 
@@ -28,17 +28,10 @@ def ftc_ros(*args, timeout=600, env=None):
                           env={**os.environ, **(env or {})})
 
 
-def first_difference(a, b):
-    """Index of the first row where a and b differ (bitwise), or None."""
-    neq = np.flatnonzero(np.any(a != b, axis=1))
-    return int(neq[0]) if neq.size else None
-
-
 def assert_bit_identical(graph, offline, dt):
     """y, u, e, v and x of two runs equal at every step; else name the first step differing."""
-    for name in ('y', 'u', 'e', 'v', 'x'):
-        k = first_difference(getattr(graph, name), getattr(offline, name))
-        assert k is None, f'{name} differs first at step {k} (t = {k * dt} s)'
+    diff = first_difference(graph, offline)
+    assert diff is None, f'{diff[0]} differs first at step {diff[1]} (t = {diff[1] * dt} s)'
 
 
 def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):

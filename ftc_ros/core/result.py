@@ -71,3 +71,25 @@ class RunResult:
     def e_norm(self) -> np.ndarray:
         """Euclidean norm of the tracking error at every step."""
         return np.linalg.norm(self.e, axis=1)
+
+
+#: the series two runs are compared on, bit for bit (lockstep graph vs offline)
+COMPARED = ('y', 'u', 'e', 'v', 'x')
+
+
+def first_difference(a: RunResult, b: RunResult, names=COMPARED):
+    """(series name, first step) where two runs differ bit for bit, or None if they do not.
+
+    Runs of different lengths differ at the first step one of them lacks.
+    """
+    import numpy as np
+    if a.steps != b.steps:
+        return 'steps', min(a.steps, b.steps)
+    for name in names:
+        xa, xb = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        if xa.shape != xb.shape:
+            return name, 0
+        neq = np.flatnonzero(np.any(xa.reshape(len(xa), -1) != xb.reshape(len(xb), -1), axis=1))
+        if neq.size:
+            return name, int(neq[0])
+    return None

@@ -114,6 +114,7 @@ class DemoSpec:
     sets: List[str]                     # --set overrides
     inject_at: List[float]              # scheduled failures moved to the ~/inject service
     text: str = ''                      # one line for the demo's banner
+    compose: bool = True                # one graph_container process (else five processes)
 
 
 @dataclass

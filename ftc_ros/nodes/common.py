@@ -48,7 +48,7 @@ GRAPH_SCHEMA: Dict[str, Field] = {
                               doc='realtime: share of plant/state messages the plant drops '
                                   '(transport loss; a pure function of graph.seed and the step)'),
     'graph.seed': Field('int', required=False, default=0, min=0,
-                        doc='seed of the graph\'s random draws (graph.state_drop)'),
+                        doc="seed of the graph's random draws (graph.state_drop)"),
     'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
                               min_exclusive=True, doc='realtime: command age that trips (s)'),
     'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],

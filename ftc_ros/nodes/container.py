@@ -33,8 +33,10 @@ DEFAULT_NODES = ['plant_sim', 'failure_injector', 'adaptive_controller', 'refere
 
 
 def parse_nodes(argv: List[str]) -> tuple:
-    """(node names, intra-process on?, the remaining argv) from ``--nodes a,b,c`` and
-    ``--no-intra`` before ``--ros-args``."""
+    """(node names, in-process delivery on?, the remaining argv) from the options.
+
+    ``--nodes a,b,c`` and ``--no-intra``, before ``--ros-args``.
+    """
     out, names, intra = [], None, True
     i = 0
     while i < len(argv):

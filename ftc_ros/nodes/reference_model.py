@@ -15,6 +15,10 @@ from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
 from ..systems import system_of
+from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
+                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns,
+                     wall)
+from .intra import create_publisher, create_subscription
 
 #: realtime: the most steps published ahead of the wall clock (see the module docstring)
 REALTIME_WINDOW = 20
@@ -23,10 +27,6 @@ REALTIME_WINDOW = 20
 def realtime_window(g) -> int:
     """W of the module docstring, from the graph parameters."""
     return max(2, min(int(g['graph.reference_window']), REALTIME_WINDOW))
-from .intra import create_publisher, create_subscription
-from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
-                     graph_parameters, run_node, scenario_from_parameters, stamp_from_ns,
-                     wall)
 
 
 class ReferenceModelNode(Node):

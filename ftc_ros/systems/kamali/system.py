@@ -17,12 +17,12 @@ class KamaliSystem(System):
     name = 'kamali'
     title = 'Kamali 2017: MIMO plant with state delay, robust adaptive MRAC'
     baselines = {'frozen': 'frozen adaptation', 'fixed': 'fixed model matching'}
+    # the paper's scenario at the paper's step, both failures and their recoveries
     demo = DemoSpec(
         config='kamali2017.yaml',
-        sets=['scenario.dt=0.002', 'scenario.duration=24.0', 'failures.times=[8.0, 16.0]',
-              'controller.freeze_time=6.0'],
-        inject_at=[16.0],
-        text='Kamali 2017 at dt = 2 ms for 24 s, failures at 8 s and 16 s')
+        sets=['scenario.duration=120.0'],
+        inject_at=[100.0],
+        text="the paper's scenario at dt = 5e-4 s for 120 s: u12 stuck at 60 s, u21 at 100 s")
 
     @property
     def schema(self):
