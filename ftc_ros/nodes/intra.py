@@ -1,5 +1,6 @@
-"""Intra-process delivery between the nodes of one process (what rclcpp's intra-process
-communication does, for rclpy, which has none).
+"""Intra-process delivery between the nodes of one process (rclcpp's, for rclpy).
+
+rclpy has no intra-process communication of its own.
 
 In a composed process (``graph_container``) the step chain plant -> controller ->
 actuator layer -> plant would otherwise cross the middleware three times per step:
@@ -89,13 +90,18 @@ class IntraProcess:
         self.delivered = 0
 
     def publisher(self, node: Node, msg_type, topic: str, qos: QoSProfile) -> Publisher:
+        """A publisher of ``node`` whose in-process subscriptions this bus links."""
         pub = Publisher(node.create_publisher(msg_type, topic, qos), self.queue)
         self.publishers.setdefault(pub.topic_name, []).append(pub)
         return pub
 
     def subscription(self, node: Node, msg_type, topic: str, callback, qos, **kw):
-        """Before :meth:`connect`: kept until then; after it (a recorder subscribing to what
-        discovery shows): linked at once. Returns the rclpy subscription when one is made."""
+        """A subscription of ``node``: linked in-process, or made in the middleware.
+
+        Before :meth:`connect`: kept until then; after it (a recorder subscribing to
+        what discovery shows): linked at once. Returns the rclpy subscription when
+        one is made.
+        """
         sub = (node, msg_type, topic, node.resolve_topic_name(topic), callback, qos, kw)
         if not self.connected:
             self.pending.append(sub)
