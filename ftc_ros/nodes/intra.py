@@ -18,7 +18,7 @@ Rules (documented in docs/architecture.md):
   subscription is made later); then publishers of that topic in other processes are
   not heard by it (rclpy has no ``ignore_local_publications``; the project's nodes
   never share a topic that way); a raw subscription (the bag recorder) is handed
-  ``serialize_message(msg)``, the bytes the middleware would have carried;
+  the CDR bytes the middleware would have carried (:mod:`ftc_ros.bag.encode`);
 * a volatile publisher hands a message to the middleware only while a subscriber in
   another process is matched (the count is kept by rmw, 1 us to read); a
   transient-local one always does, so a late joiner still gets the history;
@@ -115,10 +115,19 @@ class IntraProcess:
             return node.create_subscription(msg_type, topic, cb, qos, **kw)
         if kw.get('raw'):               # a raw subscriber gets the bytes the middleware would
             from rclpy.serialization import serialize_message
-            raw_cb = cb
+            from ftc_ros.bag.encode import encoder_for
+            raw_cb, enc = cb, encoder_for(msg_type)
 
-            def cb(msg):
-                raw_cb(serialize_message(msg))
+            if enc is None:             # a field type the fast encoder does not handle
+                def cb(msg):
+                    raw_cb(serialize_message(msg))
+            else:
+                def cb(msg):
+                    try:
+                        data = enc(msg)
+                    except Exception:   # a value it cannot pack: rclpy's conversion decides
+                        data = serialize_message(msg)
+                    raw_cb(data)
         key = (node.get_fully_qualified_name(), name)
         self.local_subs[key] = self.local_subs.get(key, 0) + len(pubs)
         for p in pubs:
