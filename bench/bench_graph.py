@@ -226,7 +226,8 @@ def _realtime_figures(out: Path, dt: float, metrics: dict) -> dict:
     tf = out / 'timing.json'
     if tf.exists():
         t = json.loads(tf.read_text())
-        steps = max(int(t.get('steps', 0)), 1)
+        # periods: the ticks run and those the timer skipped (the plant lagged the clock)
+        steps = max(int(t.get('steps', 0)) + int(t.get('skipped_periods', 0)), 1)
         missed = t.get('missed_count', t.get('missed', 0))     # count, or per-tick flags
         n_missed = int(np.sum(missed)) if isinstance(missed, list) else int(missed)
         f['steps'] = int(t.get('steps', 0))
@@ -340,6 +341,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('MPLBACKEND', 'Agg')
+    os.environ.setdefault('FTC_ROS_PROGRESS', '0')     # the bench prints its own lines
     if args.executor:
         os.environ['FTC_ROS_EXECUTOR'] = args.executor
     if args.priority:

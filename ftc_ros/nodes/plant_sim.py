@@ -72,6 +72,8 @@ class PlantSim(Node):
         self.latency: List[float] = []
         self.missed = 0
         self.missed_flags: List[bool] = []
+        self.lag = 0            # realtime: periods the plant's time lags the wall clock
+        self.skipped = 0
         self.applied_for: Optional[int] = None
         self.watchdog_events: List[dict] = []
         self.bad_inputs = 0
@@ -146,7 +148,8 @@ class PlantSim(Node):
         vals = {'step': self.plant.k, 'status': self.status, 'mode': self.mode,
                 'bad_inputs': self.bad_inputs}
         if self.mode == 'realtime':
-            vals.update({'missed': self.missed, 'watchdog': self.watchdog_on,
+            vals.update({'missed': self.missed, 'skipped': self.skipped,
+                         'watchdog': self.watchdog_on,
                          'states_dropped': self.dropped})
         level = DiagnosticStatus.WARN if self.watchdog_on else DiagnosticStatus.OK
         self.diag.publish(level, 'watchdog engaged' if self.watchdog_on else 'running', vals)
@@ -217,6 +220,15 @@ class PlantSim(Node):
         if self.finished:
             return
         k = self.plant.k
+        # a period is missed when its tick comes without the applied input of its step, or
+        # when the tick does not come at all: the timer skips periods it is too late for
+        # (the plant's time then lags the wall clock; each period of lag counts once)
+        lag = int((wall() - self.t_start) / self.scn.dt) - (k + 1)
+        if lag > self.lag:
+            self.skipped += lag - self.lag
+            self.missed += lag - self.lag
+            self.missed_flags.extend([True] * (lag - self.lag))
+            self.lag = lag
         late = self.applied_for is None or self.applied_for < k
         self.missed += int(late)
         self.missed_flags.append(late)
@@ -238,7 +250,8 @@ class PlantSim(Node):
             data = {'steps': self.plant.k, 'missed': self.missed_flags,
                     'missed_count': self.missed, 'latency_s': lat.tolist(),
                     'watchdog': self.watchdog_events, 'bad_inputs': self.bad_inputs,
-                    'state_drop': self.g['graph.state_drop'], 'states_dropped': self.dropped}
+                    'state_drop': self.g['graph.state_drop'], 'states_dropped': self.dropped,
+                    'skipped_periods': self.skipped}
             with open(path, 'w') as fh:
                 json.dump(data, fh)
 
