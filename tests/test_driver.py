@@ -87,3 +87,18 @@ def test_realtime_inputs_far_ahead_of_a_lagging_trigger_are_kept():
     assert s.offer('state', 3, 'x3', 0)[1]['reference'] == 'r2'
     assert s.offer('state', 4, 'x4', 4)[1]['reference'] == 'r2'
     assert s.offer('state', 5, 'x5', 5)[1]['reference'] == 'r5'
+
+
+def test_finite_vector_refuses_exactly_the_bad_fields():
+    import array
+    import math
+
+    from ftc_ros.nodes.common import finite_vector
+    ok = finite_vector(array.array('d', [1.0, -2.5, 0.0]), 3)
+    assert ok is not None and ok.tolist() == [1.0, -2.5, 0.0]
+    # finite entries whose sum overflows are still finite entries
+    assert finite_vector(array.array('d', [1e308, 1e308]), 2) is not None
+    for bad in ([math.nan, 1.0], [1.0, math.inf], [-math.inf, math.inf], [1e308, math.inf]):
+        assert finite_vector(array.array('d', bad), 2) is None, bad
+    assert finite_vector(array.array('d', [1.0, 2.0]), 3) is None
+    assert finite_vector([], 0) is not None

@@ -160,11 +160,19 @@ def check_graph_values(values: Dict[str, object], where: str) -> Dict[str, objec
 
 
 def finite_vector(values, size: int) -> Optional[np.ndarray]:
-    """The message field as a float array, or None if its length or a value is wrong."""
-    a = np.asarray(values, dtype=float)
-    if a.shape != (size,) or not np.isfinite(a).all():      # the method: half the cost
+    """The message field as a float array, or None if its length or a value is wrong.
+
+    A finite sum means every entry is finite (a NaN or an infinity makes the sum NaN
+    or infinite); only when it is not (or overflows) are the entries looked at one by
+    one. The plain ``np.isfinite(a).all()`` was a tenth of a composed lockstep step.
+    """
+    if len(values) != size:
         return None
-    return a
+    a = np.asarray(values, dtype=float)
+    total = sum(values)
+    if total - total == 0.0 or np.isfinite(a).all():
+        return a
+    return None
 
 
 def float_array(values) -> 'array.array':

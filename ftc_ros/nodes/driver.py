@@ -83,9 +83,10 @@ class StepSync:
     def _complete(self, k):
         if all(k in self.held[n] for n in self.inputs):
             got = {n: self.held[n].pop(k) for n in self.inputs}
-            for n in self.inputs:       # nothing older than k is needed any more
-                for old in [j for j in self.held[n] if j < k]:
-                    del self.held[n][old]
+            if not k & 63:              # nothing older than k is needed any more (a resend's
+                for n in self.inputs:   # left-overs: looked for every 64 steps, not each)
+                    for old in [j for j in self.held[n] if j < k]:
+                        del self.held[n][old]
             got['step'] = k
             return READY, got
         return WAIT, None
