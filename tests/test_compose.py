@@ -130,9 +130,12 @@ def test_in_process_topics_still_reach_other_processes(procs, domain_id):
             ex.spin_once(timeout_sec=0.1)
         for name, steps in got.items():
             assert len(steps) >= 200, (name, len(steps))
-            # the lockstep chain ran in-process meanwhile: consecutive steps, none twice
-            assert steps[-1] - steps[0] + 1 == len(steps), (name, steps[:5], steps[-5:])
+            # the lockstep chain ran in-process meanwhile: consecutive steps (a resend of
+            # a step is part of the protocol, a gap is not)
+            seen = sorted(set(steps))
+            assert seen[-1] - seen[0] + 1 == len(seen), (name, steps[:5], steps[-5:])
     finally:
+        ex.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
     p.send_signal(2)

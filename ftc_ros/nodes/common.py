@@ -308,6 +308,13 @@ class StartGate:
             self.started = True
             self._cb()
 
+    def start_soon(self, node: Node) -> None:
+        """Start without a signal once the process spins (its other nodes are built then)."""
+        def once() -> None:
+            timer.cancel()
+            self.start_now()
+        timer = create_timer(node, 0.001, once)
+
 
 #: how long a node, on its way out, waits for its reliable subscribers to acknowledge what
 #: it published (the bag recorder above all)

@@ -85,7 +85,7 @@ class PlantSim(Node):
         self.sync = StepSync(self.mode, ('applied',), trigger='applied', late='take')
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         if not self.g['graph.wait_for_start']:
-            self.gate.start_now()
+            self.gate.start_soon(self)
         self.get_logger().info(f'{self.scn.name}: {self.mode} plant, dt = {self.scn.dt:g} s, '
                                f'{self.K} steps')
 

@@ -54,7 +54,7 @@ class ReferenceModelNode(Node):
             create_subscription(self, PlantState, 'plant/state', self._plant, qos)
         self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
         if not self.g['graph.wait_for_start']:
-            self.gate.start_now()
+            self.gate.start_soon(self)
 
     def _publish_next(self) -> None:
         k = self.ref.k
