@@ -6,8 +6,8 @@
                                 [--keep DIR]
 
 Runs ``config/kamali2017.yaml`` through the five node processes and, in turn,
-through the composed graph (``--compose``: plant, injector, controller and
-reference in one ``graph_container`` process, the recorder in its own) with
+through the composed graph (``--compose``: the five nodes in one
+``graph_container`` process, messages between them in-process) with
 :func:`ftc_ros.launch.run_graph` (no baselines), each run in its own temporary
 directory and ROS domain, and prints:
 
@@ -25,6 +25,7 @@ directory and ROS domain, and prints:
   share of CPU time the hypervisor stole from this VM during it (``steal``,
   /proc/stat): the figures depend on what else the machine, and its host, runs.
 
+Realtime runs use Gamma = (50, 10), as the realtime test does (RT_GAMMA).
 Then, unless ``--no-stress``, the five-process 200 Hz run again with
 ``graph.state_drop=0.2`` and beside a busy process pinned to one CPU, their
 failure peaks against the offline run's.
@@ -60,6 +61,9 @@ from ftc_ros.scenario import load_scenario  # noqa: E402
 
 KAMALI = ROOT / 'config' / 'kamali2017.yaml'
 FLOOR_LOCKSTEP = 800.0          # steps/s, five processes, Kamali at dt 5e-4
+#: realtime runs (dt 1-5 ms) use the realtime test's gains: the paper's Gamma_1 = 250 is for
+#: dt = 5e-4 and has no margin left at 5 ms for a held command (docs/kamali2017.md)
+RT_GAMMA = 'controller.gamma=[50.0, 10.0]'
 FLOOR_LOCKSTEP_COMPOSED = 1500.0
 GOAL_LOCKSTEP_COMPOSED = 5000.0
 _TICK = os.sysconf('SC_CLK_TCK')
@@ -366,7 +370,7 @@ def main(argv=None) -> int:
         dur = args.rt_seconds
         for hz in [float(h) for h in args.rates.split(',') if h.strip()]:
             sets = [f'scenario.dt={1.0 / hz:g}', f'scenario.duration={dur}',
-                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
+                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
             composes = {'off': [False], 'on': [True], 'both': [False, True]}[args.compose]
             if args.compose == 'both' and abs(hz - 200.0) > 1e-6:
                 composes = [True]           # five processes: the 200 Hz floor only
@@ -377,7 +381,7 @@ def main(argv=None) -> int:
                 rts.append(fig)
         if not args.no_stress and args.compose != 'on':
             sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
-                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]']
+                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
             for gp, busy in (({'graph.state_drop': 0.2, 'graph.seed': 7}, False), (None, True)):
                 fig = run_once('rt200', sets, 'realtime', i, args.keep, False, gp, busy)
                 i += 1

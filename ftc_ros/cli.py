@@ -193,8 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--inject-at', type=float, action='append', metavar='T',
                    help="graph modes: send the schedule's failure at T through the service")
     r.add_argument('--compose', action='store_true',
-                   help='graph modes: plant, injector, controller and reference in one process '
-                        '(graph_container), the recorder in its own')
+                   help='graph modes: the five nodes in one process (graph_container), '
+                        'messages between them in-process')
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser('check', help="validate a scenario and the papers' assumptions")

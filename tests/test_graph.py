@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from conftest import KAMALI, node_exe
@@ -100,13 +101,21 @@ def test_realtime_200hz_tracks_like_offline(case, tmp_path, domain_id, request):
     timing = rt.get('timing')     # in the messages: late periods explain a high peak
     assert rt['status'] == 'ok' and rt['verdict']['bounded'], (rt['status'], timing)
     assert len(rt['failures']) == 2
-    # late periods hold the command for longer: a failure's peak may grow, within a factor
-    # of the offline one (with a floor for the small second peak), and the loop settles
+    # late periods hold the command for longer and lost states adapt less: a failure's peak
+    # may grow, within a factor of the offline one (with a floor for the small second
+    # peak), the error over the run stays within a factor of the offline one, and over the
+    # last 5 s it stays below the failures' own peaks: the loop does not drift off after
+    # recovering (the error at one instant oscillates too much to compare with offline:
+    # 0.15 against 0.03 once; offline, too, it rises again at 35-40 s, to 0.05)
     for f_rt, f_off in zip(rt['failures'], off['failures']):
         limit = max(3.0 * f_off['peak_error'], 0.5)
         assert f_rt['peak_error'] < limit, (f_rt['peak_error'], f_off['peak_error'], timing)
-    assert rt['final_error'] < max(5.0 * off['final_error'], 0.05), \
-        (rt['final_error'], off['final_error'], timing)
+    assert rt['rms_error'] < max(2.5 * off['rms_error'], 0.05), \
+        (rt['rms_error'], off['rms_error'], timing)
+    res = result_from_bag(out / 'bag', scn, 'realtime')
+    err = np.linalg.norm(res.e, axis=1)
+    peaks = [f['peak_error'] for f in rt['failures']]
+    assert err[res.t >= 35.0].max() < max(peaks), (err[res.t >= 35.0].max(), peaks, timing)
     # the report carries the loop timing (figures, not asserted: tests do not time)
     assert rt['timing']['latency_samples'] > 1000 and 'missed_fraction' in rt['timing']
     data = json.loads((out / 'timing.json').read_text())

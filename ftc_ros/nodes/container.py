@@ -4,16 +4,19 @@
 --params-file SCENARIO.yaml`` runs the named nodes (default: plant_sim,
 failure_injector, adaptive_controller, reference_model) as separate rclpy
 Nodes, each with its own name, parameters, services and diagnostics, spun by
-one EventsExecutor. Topics still go through the middleware, so other
-processes (the bag recorder, ``ros2 topic echo``) see them as before; what
-composition saves is the process hops and wake-ups of a step.
+one EventsExecutor. Between them messages are delivered in-process
+(:mod:`ftc_ros.nodes.intra`; ``--no-intra``: through the middleware); a
+message goes to the middleware too whenever a subscriber in another process
+(``ros2 topic echo``, RViz) is matched, so other processes see what they saw
+before; what composition saves is the middleware hand-overs, process hops and
+wake-ups of a step.
 
 rcl applies a plain ``-p name:=value`` to every node of the process; to set
 one node's parameter, prefix its name: ``-p plant_sim:graph.timing_file:=t.json``.
 Remappings likewise: ``-r adaptive_controller:plant/state:=other/state``.
-The bag recorder may be composed too (``--nodes ...,bag_recorder``), but
-``ftc-ros run --compose`` keeps it a process of its own, so it is stopped
-after the nodes and closes the bag last.
+The bag recorder may be composed too (``--nodes ...,bag_recorder``; ``ftc-ros
+run --compose`` puts it last, so on SIGINT/SIGTERM it drains and closes the
+bag after the other nodes have stopped).
 """
 from __future__ import annotations
 
