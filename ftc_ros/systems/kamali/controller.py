@@ -119,18 +119,10 @@ def kamali_step(k, dt, y, ym, r, cb, v):
     nf = zv.shape[1]
     Mr = r.shape[0]
     # base regressor [e or y, x1, x2, r, 1]
-    p = 0
     for i in range(M):
-        w[p] = y[i] if use_y else y[i] - ym[i]
-        p += 1
-    for q in range(nf):
-        for i in range(M):
-            w[p] = zv[i, q]
-            p += 1
-    for q in range(nf):
-        for i in range(M):
-            w[p] = zy[i, q]
-            p += 1
+        w[i] = y[i] if use_y else y[i] - ym[i]
+    _filter_blocks(zv, zy, w)
+    p = M + 2 * M * nf
     for i in range(Mr):
         w[p] = r[i]
         p += 1
