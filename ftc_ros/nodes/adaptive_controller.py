@@ -18,10 +18,10 @@ from rclpy.node import Node
 
 from ..systems import system_of
 from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
-                     reference_qos,
-                     float_array, graph_parameters, run_node, scenario_from_parameters)
-from .intra import create_publisher, create_subscription
+                     float_array, graph_parameters, reference_qos, run_node,
+                     scenario_from_parameters)
 from .driver import JUMP, READY, RESEND, StepSync
+from .intra import create_publisher, create_subscription
 from .reference_model import realtime_window
 
 

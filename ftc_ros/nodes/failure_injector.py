@@ -26,8 +26,8 @@ from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, latched_qos, run_node,
                      scenario_from_parameters, stamp_from_ns, wall)
-from .intra import create_publisher, create_subscription
 from .driver import JUMP, READY, RESEND, StepSync
+from .intra import create_publisher, create_subscription
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
@@ -51,8 +51,8 @@ class FailureInjector(Node):
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
-        self.sub = create_subscription(self, ActuatorCommand, 'actuators/command', self._command,
-                                            qos)
+        self.sub = create_subscription(self, ActuatorCommand, 'actuators/command',
+                                       self._command, qos)
         self.create_service(InjectFailure, '~/inject', self._inject)
         self.create_service(ClearFailures, '~/clear', self._clear)
         self.create_service(ListActuators, '~/list', self._list)

@@ -24,8 +24,8 @@ from ..systems import system_of
 from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
                      float_array, graph_parameters, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
-from .intra import create_publisher, create_subscription
 from .driver import READY, StepSync
+from .intra import create_publisher, create_subscription
 
 
 def message_class(msgtype: str):
@@ -58,8 +58,8 @@ class PlantSim(Node):
         # the system's extra topics for viewers (RViz, Foxglove), e.g. joint states
         self.viewers = [(create_publisher(self, message_class(vt.msgtype), vt.topic, 10), vt.build)
                         for vt in self.system.viewer_topics(self.scn)]
-        self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied', self._applied,
-                                            qos)
+        self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied',
+                                       self._applied, qos)
         self.finished = False
         self.status = PlantState.STATUS_RUNNING
         self.status_text = ''
