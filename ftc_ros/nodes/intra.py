@@ -25,9 +25,8 @@ Rules (documented in docs/architecture.md):
 * a subscriber must not change a message it is given (rclcpp hands out const
   shared pointers for the same reason); the nodes here never do.
 
-Outside a container (one node per process) :func:`create_publisher` still skips
-volatile topics nobody subscribes to (``/clock`` in a run without RViz) and
-:func:`create_subscription` is rclpy's.
+Outside a container (one node per process) :func:`create_publisher` publishes every
+message, as rclpy's publisher, and :func:`create_subscription` is rclpy's.
 """
 from __future__ import annotations
 
@@ -57,7 +56,10 @@ class Publisher:
         self.topic_name = pub.topic_name
         self.msg_type = pub.msg_type
         self.local: Tuple[Callable, ...] = ()
-        self.always = pub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        # outside a container every message goes to the middleware, as rclpy's publisher
+        # does; in one, only while a subscriber elsewhere is matched (transient local: always)
+        self.always = queue is None or \
+            pub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
         self.queue = queue
 
     def publish(self, msg) -> None:
