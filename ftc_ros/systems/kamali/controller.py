@@ -98,6 +98,22 @@ def _filter_step(zv, zy, phi, gam, vo, yin, tmp):
 
 
 @njit
+def _update_row(i, g, h, e_i, cb, P):
+    """Add g * omega_i to estimate row i (eq. (43)) and h |e_i| (or h e_i) to its integral."""
+    theta, offs, w, vo, integ, robust = cb.theta, cb.offs, cb.w, cb.vo, cb.integ, cb.robust
+    M = vo.shape[0]
+    o = offs[i]
+    for c in range(P):
+        theta[o + c] += g * w[c]
+    for c in range(i + 1, M):
+        theta[o + P + (c - i - 1)] += g * vo[c]
+    if robust == 1:
+        integ[i] += h * abs(e_i)
+    elif robust == 2:
+        integ[i] += h * e_i
+
+
+@njit
 def kamali_step(k, dt, y, ym, r, cb, v):
     """One control step of eq. (35)-(37), (43). Writes cb.vo (M) and v (N); advances states.
 
@@ -161,16 +177,7 @@ def kamali_step(k, dt, y, ym, r, cb, v):
         if adapting:
             for i in range(M):
                 e_i = el[i]
-                g = -h * sign_d[i] * gamma[i] * e_i
-                o = offs[i]
-                for c in range(P):
-                    theta[o + c] += g * w[c]
-                for c in range(i + 1, M):
-                    theta[o + P + (c - i - 1)] += g * vo[c]
-                if robust == 1:
-                    integ[i] += h * abs(e_i)
-                elif robust == 2:
-                    integ[i] += h * e_i
+                _update_row(i, -h * sign_d[i] * gamma[i] * e_i, h, e_i, cb, P)
         # filters: exact ZOH step of the controllable canonical form of 1/Lambda(s)
         _filter_step(zv, zy, phi, gam, vo, yin, tmp)
     return adapting
@@ -216,22 +223,14 @@ def kamali_catch_up(k_next, n, dt, cb):
         _filter_blocks(zv, zy, w)
         ha = n_a * dt
         for i in range(M):
-            o = offs[i]
             nw = 0.0
             for c in range(P):
                 nw += w[c] * w[c]
             for c in range(i + 1, M):
                 nw += vo[c] * vo[c]
             e_i = el[i]
-            g = -ha * sign_d[i] * gamma[i] * e_i / (1.0 + ha * gamma[i] * nw)
-            for c in range(P):
-                theta[o + c] += g * w[c]
-            for c in range(i + 1, M):
-                theta[o + P + (c - i - 1)] += g * vo[c]
-            if robust == 1:
-                integ[i] += ha * abs(e_i)
-            elif robust == 2:
-                integ[i] += ha * e_i
+            _update_row(i, -ha * sign_d[i] * gamma[i] * e_i / (1.0 + ha * gamma[i] * nw), ha,
+                        e_i, cb, P)
     yin = el if x2_e else yl
     tmp = np.empty(nf)
     for s in range(n * subs):
