@@ -5,13 +5,23 @@ the shipped dt), beside a straightforward numpy implementation of the same
 equations (plant RK4 with Hermite-interpolated delay, the controller of
 eq. (35)-(37)/(43), the actuator law) timed in the same process over a shorter
 span, and the largest difference between the two trajectories there.
-Figures, not asserts: run with ``./dev bench`` or ``python bench/bench_kamali.py``.
+Then the end-to-end figure of issue 13: ``ftc-ros run config/kamali2017.yaml --out DIR``
+(the paper's 200 s, baselines, bag, report) as a new process, three times after one
+warm-up run (numba cache warm), the median and its parts (engine, baselines, bag,
+report, the rest: interpreter start and imports), and the CPU steal meanwhile.
+Figures, not asserts: run with ``./dev bench`` or ``python bench/bench_kamali.py``
+(``--e2e`` for the end-to-end part only).
 """
 from __future__ import annotations
 
+import json
 import math
 import os
+import shutil
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -110,7 +120,58 @@ def numpy_run(scn, duration):
     return ys
 
 
+def _steal_ticks() -> int:
+    """CPU steal (USER_HZ ticks, all CPUs) from /proc/stat (0 where there is none)."""
+    try:
+        with open('/proc/stat', encoding='ascii') as fh:
+            fields = fh.readline().split()
+        return int(fields[8]) if len(fields) > 8 else 0
+    except OSError:
+        return 0
+
+
+def end_to_end(repeats: int = 3) -> None:
+    """``ftc-ros run`` of the paper's scenario as a user runs it: median and parts."""
+    exe = shutil.which('ftc-ros') or str(ROOT / 'install' / 'ftc_ros' / 'bin' / 'ftc-ros')
+    tmp = Path(tempfile.mkdtemp(prefix='bench_e2e_'))
+    env = dict(os.environ, FTC_ROS_PROGRESS='0')
+    rows = []
+    try:
+        for i in range(repeats + 1):              # the first run warms the caches
+            out = tmp / f'run{i}'
+            env['FTC_ROS_TIMINGS_FILE'] = str(tmp / f't{i}.json')
+            steal0 = _steal_ticks()
+            t0 = time.perf_counter()
+            subprocess.run([exe, 'run', str(ROOT / 'config' / 'kamali2017.yaml'), '--out',
+                            str(out)], check=True, env=env, stdout=subprocess.DEVNULL)
+            wall = time.perf_counter() - t0
+            steal = (_steal_ticks() - steal0) / os.sysconf('SC_CLK_TCK')
+            parts = json.loads((tmp / f't{i}.json').read_text())
+            if i:
+                rows.append((wall, steal, parts))
+            shutil.rmtree(out, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    rows.sort(key=lambda r: r[0])
+    wall, steal, parts = rows[len(rows) // 2]
+    rest = wall - sum(parts.get(k, 0.0) for k in ('engine', 'baselines', 'bag', 'report'))
+    print(f'end to end, ftc-ros run config/kamali2017.yaml (200 s, 400 000 steps, baselines, '
+          f'bag, report), median of {len(rows)}: {wall:.2f} s '
+          f'(runs: {", ".join(f"{r[0]:.2f}" for r in sorted(rows, key=lambda r: r[0]))} s; '
+          f'steal {steal:.2f} s)')
+    print(f'  parts: engine {parts["engine"]:.2f} s, baselines (after the engine) '
+          f'{parts["baselines"]:.2f} s, bag {parts["bag"]:.2f} s, report (after the bag) '
+          f'{parts["report"]:.2f} s, start-up, imports and the rest {rest:.2f} s; '
+          f'CPU {parts["process"]:.2f} s in all')
+    med = statistics.median(r[0] for r in rows)
+    print(f'  floor 5 s, goal 2.5 s; median of the runs {med:.2f} s on {os.cpu_count()} '
+          f'cores, load average {os.getloadavg()[0]:.2f}')
+
+
 def main():
+    if '--e2e' in sys.argv:
+        end_to_end()
+        return
     cfg = ROOT / 'config' / 'kamali2017.yaml'
     print(f'machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}')
     for dt in (1e-3, None):
@@ -138,6 +199,7 @@ def main():
     print(f'compiled, same span: {wall_c:.3f} s: {wall_np / wall_c:.0f} x faster than numpy; '
           f'max |y_numpy - y_compiled| = {diff:.2e}')
     print('floor: 100 x faster than real time at dt = 1e-3 (200 s in under 2 s)')
+    end_to_end()
 
 
 if __name__ == '__main__':

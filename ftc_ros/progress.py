@@ -26,7 +26,7 @@ class Progress:
     """Steps done out of ``total`` (each ``dt`` s of simulated time)."""
 
     def __init__(self, total: int, dt: float, desc: str = '', stream: Optional[TextIO] = None,
-                 every_s: float = 5.0):
+                 every_s: float = 5.0, enabled: bool = True):
         self.total = max(int(total), 1)
         self.dt = float(dt)
         self.desc = desc
@@ -36,7 +36,7 @@ class Progress:
         self.t0 = time.monotonic()
         self._last_line = self.t0
         how = os.environ.get('FTC_ROS_PROGRESS', '')
-        self.enabled = how != '0'
+        self.enabled = how != '0' and bool(enabled)
         self.bar = None
         if self.enabled and how != 'line' and getattr(self.stream, 'isatty', lambda: False)():
             try:
@@ -44,6 +44,7 @@ class Progress:
             except ImportError:         # pragma: no cover - tqdm is in requirements
                 tqdm = None
             if tqdm is not None:
+                tqdm.monitor_interval = 0    # no monitor thread (runs fork worker processes)
                 self.bar = tqdm(total=self.total, desc=desc, unit='step', file=self.stream,
                                 dynamic_ncols=True, smoothing=0.1, leave=True)
 

@@ -26,12 +26,14 @@ import csv
 import json
 import logging
 import math
+import multiprocessing as mp
 import os
 import re
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from ftc_ros.core.result import STATUS_DIVERGED, STATUS_OK, FailureRecord, RunResult
 
@@ -196,6 +198,86 @@ def envelope(t, y, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray
     return t[idx], y[idx]
 
 
+class EnvelopeLine(Line2D):
+    """A curve drawn from its per-pixel-column envelope, recomputed at every draw.
+
+    Holds the full samples; :meth:`draw` maps them through the line's
+    transform, and keeps for every pixel column of the device (``floor`` of the
+    x pixel coordinate) its first, last, lowest and highest sample (and one
+    non-finite sample, which stays a gap), so every pixel column shows the
+    full data's min and max, at any figure size or layout, from a few thousand
+    points instead of hundreds of thousands. Until the first draw the line
+    holds the sample-bucket :func:`envelope` (data limits and legends).
+    """
+
+    def __init__(self, t, y, **kw):
+        t = np.asarray(t, dtype=float)
+        y = np.asarray(y, dtype=float)
+        y = np.where(np.isfinite(y), y, np.nan)
+        self._full = (t, y)
+        self._kept = None
+        idx = [0, t.shape[0] - 1]       # until drawn: the end points and the extremes
+        if t.shape[0] and not np.isnan(y).all():
+            idx += [int(np.nanargmin(y)), int(np.nanargmax(y))]
+        idx = sorted(set(idx)) if t.shape[0] else []
+        super().__init__(t[idx], y[idx], **kw)
+
+    def columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples kept for the current transform (device pixel columns)."""
+        t, y = self._full
+        n = t.shape[0]
+        if n <= 2:
+            return t, y
+        xy = np.column_stack([t, np.where(np.isnan(y), 0.0, y)])
+        xpix = self.get_transform().transform(xy)[:, 0]
+        col = np.floor(xpix)
+        starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+        if starts.size * 4 >= n:        # fewer samples than columns: draw them all
+            return t, y
+        ends = np.r_[starts[1:], n] - 1
+        seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
+        with np.errstate(invalid='ignore'):
+            lo = np.fmin.reduceat(y, starts)
+            hi = np.fmax.reduceat(y, starts)
+        ar = np.arange(n)
+        nan = np.isnan(y)
+        i_lo = np.minimum.reduceat(np.where(y == lo[seg], ar, n), starts)
+        i_hi = np.minimum.reduceat(np.where(y == hi[seg], ar, n), starts)
+        idx = [starts, ends, i_lo, i_hi]
+        if nan.any():
+            idx.append(np.minimum.reduceat(np.where(nan, ar, n), starts))
+        idx = np.unique(np.concatenate(idx))
+        idx = idx[idx < n]
+        return t[idx], y[idx]
+
+    def draw(self, renderer):
+        """Reduce to the pixel columns of this draw, then draw as a Line2D.
+
+        The reduction is kept while the axes' place, limits and scale stay (a
+        figure with a layout engine is drawn twice on saving).
+        """
+        ax = self.axes
+        key = (tuple(ax.bbox.bounds), tuple(ax.viewLim.bounds), ax.get_xscale(),
+               ax.get_yscale(), self.figure.dpi) if ax is not None else None
+        if key is None or self._kept is None or self._kept[0] != key:
+            self._kept = (key, self.columns())
+            self.set_data(*self._kept[1])
+        super().draw(renderer)
+
+
+def curve(ax, t, y, **kw) -> EnvelopeLine:
+    """Add ``y`` against ``t`` to ``ax`` as an :class:`EnvelopeLine` (``ax.plot`` keywords).
+
+    Without a colour the line takes the next one of the axes' colour cycle, as ``plot``.
+    """
+    if 'color' not in kw and 'c' not in kw:
+        kw['color'] = ax._get_lines.get_next_color()
+    line = EnvelopeLine(t, y, **kw)
+    ax.add_line(line)
+    ax.autoscale_view()
+    return line
+
+
 # --------------------------------------------------------------------------- metrics
 
 def _thresholds(thresholds: Mapping[str, object] | None) -> dict[str, object]:
@@ -212,6 +294,8 @@ def _nonfinite_index(result: RunResult) -> int | None:
     for a in (result.x, result.y, result.e, result.v, result.u):
         a = _cols(a, k)
         if a.size == 0:
+            continue
+        if np.isfinite(a.sum()):    # all finite (a sum that overflows is checked in full)
             continue
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
@@ -560,10 +644,10 @@ def plot_outputs(result: RunResult, path: str) -> None:
     if y.shape[1] == 0:
         _no_data(axes[0], 'no outputs recorded')
     for i, ax in enumerate(axes[:y.shape[1]]):
-        ax.plot(*envelope(result.t, y[:, i]), color=_MAIN_COLOR, lw=1.4,
+        curve(ax, result.t, y[:, i], color=_MAIN_COLOR, lw=1.4,
                 label='plant output $y_i$')
         if i < ym.shape[1]:
-            ax.plot(*envelope(result.t, ym[:, i]), color=_MODEL_COLOR, lw=1.2, ls='--',
+            curve(ax, result.t, ym[:, i], color=_MODEL_COLOR, lw=1.2, ls='--',
                     label='reference-model output $y_{m,i}$')
         ax.set_ylabel(names[i])
     _fig_legend(fig, axes[0])
@@ -588,7 +672,7 @@ def plot_error(result: RunResult, path: str, *, baselines: Mapping[str, RunResul
         if b_div is not None:
             lab += f' \u2014 diverged at {_fmt_num(b_div, 4)} s'
         color = _BASELINE_COLORS[j % len(_BASELINE_COLORS)]
-        ax.plot(*envelope(b.t, en_b), color=color, ls='--', lw=1.1, label=lab, zorder=2)
+        curve(ax, b.t, en_b, color=color, ls='--', lw=1.1, label=lab, zorder=2)
         if b_div is not None:
             finite = np.flatnonzero(np.isfinite(en_b))
             if finite.size:
@@ -597,7 +681,7 @@ def plot_error(result: RunResult, path: str, *, baselines: Mapping[str, RunResul
         t_max = max(t_max or 0.0, float(b.t[-1]))
     if result.steps:
         en = np.clip(np.nan_to_num(result.e_norm, nan=np.nan, posinf=np.nan), LOG_FLOOR, None)
-        ax.plot(*envelope(result.t, en), color='black', lw=1.3,
+        curve(ax, result.t, en, color='black', lw=1.3,
                 label=f'{result.controller} (this run)', zorder=3)
     else:
         _no_data(ax, 'no samples')
@@ -628,7 +712,7 @@ def plot_states(result: RunResult, path: str) -> None:
         _no_data(axes[0], 'no states recorded')
     for ax, g in zip(axes, groups, strict=False):
         for c, i in enumerate(g):
-            ax.plot(*envelope(result.t, x[:, i]), color=f'C{c}', lw=1.2, label=names[i])
+            curve(ax, result.t, x[:, i], color=f'C{c}', lw=1.2, label=names[i])
         if len(g) == 1:
             ax.set_ylabel(names[g[0]])
         elif g:
@@ -672,10 +756,10 @@ def plot_inputs(result: RunResult, path: str) -> None:
         _no_data(axes[0], 'no actuators recorded')
     for i, ax in enumerate(axes[:n]):
         if i < v.shape[1]:
-            ax.plot(*envelope(result.t, v[:, i]), color=_MAIN_COLOR, lw=3.0, alpha=0.5,
+            curve(ax, result.t, v[:, i], color=_MAIN_COLOR, lw=3.0, alpha=0.5,
                     label='commanded v')
         if i < u.shape[1]:
-            ax.plot(*envelope(result.t, u[:, i]), color='black', lw=0.9, label='applied u')
+            curve(ax, result.t, u[:, i], color='black', lw=0.9, label='applied u')
         for a, b in _failed_spans(result, names[i], t_end):
             ax.axvspan(a, b, color='C1', alpha=0.12, lw=0, zorder=0)
         ax.set_ylabel(names[i])
@@ -701,7 +785,7 @@ def plot_estimates(result: RunResult, path: str) -> None:
     floor = max(float(pos.min()) * 0.5, LOG_FLOOR) if log else None
     for i in range(est.shape[1]):
         yy = np.clip(est[:, i], floor, None) if log else est[:, i]
-        ax.plot(*envelope(result.t, yy), color=f'C{i % 10}', lw=1.3, label=names[i])
+        curve(ax, result.t, yy, color=f'C{i % 10}', lw=1.3, label=names[i])
     if est.shape[1] == 0:
         _no_data(ax, 'no estimates recorded')
     if log:
@@ -751,7 +835,7 @@ def plot_timing(result: RunResult, path: str) -> None:
                        fontsize=10)
         _legend(ax_h, loc='upper right')
         tl = time_base(lat.size)
-        ax_l.plot(*envelope(tl, np.clip(lat, 1e-6, None)), color='C0', lw=0.9,
+        curve(ax_l, tl, np.clip(lat, 1e-6, None), color='C0', lw=0.9,
                   label='latency')
         ax_l.axhline(dt * 1e3, color='C3', ls='--', lw=1.0, label='period')
         ax_l.set_yscale('log')
@@ -765,7 +849,7 @@ def plot_timing(result: RunResult, path: str) -> None:
 
     if missed.size:
         tm = time_base(missed.size)
-        ax_m.plot(*envelope(tm, np.cumsum(missed)), color='C3', lw=1.3,
+        curve(ax_m, tm, np.cumsum(missed), color='C3', lw=1.3,
                   label=f'missed periods (total {int(missed.sum())}, '
                         f'{100.0 * missed.mean():.2g} %)')
         idx = np.flatnonzero(missed)
@@ -807,9 +891,100 @@ def _has_timing(result: RunResult) -> bool:
     return bool(timing) and ('latency_s' in timing or 'missed' in timing)
 
 
+_JOBS: list = []
+
+
+def _draw_job(i: int) -> tuple[str, str | None]:
+    """Draw figure ``i`` of :data:`_JOBS` (in a forked worker or inline): (name, error)."""
+    name, job, path = _JOBS[i]
+    try:
+        job(path)
+        return name, None
+    except Exception as exc:  # noqa: BLE001 - a broken figure must not lose the metrics
+        _LOG.exception('report: could not draw %s', name)
+        return name, f'{type(exc).__name__}: {exc}'
+
+
+class ReportJob:
+    """A report being written: figures drawn by forked worker processes, metrics at :meth:`wait`.
+
+    With ``processes`` > 1 (and the ``fork`` start method) the figures are
+    drawn by a pool of that many forked processes (they inherit the result; only
+    names and errors come back), so the caller can do other work meanwhile
+    (``ftc-ros run`` writes the bag); otherwise everything happens in
+    :meth:`wait`. Fork only from a process with no other threads running (the
+    pool is created in the constructor, before the caller starts any).
+    """
+
+    def __init__(self, result: RunResult, out_dir, *,
+                 baselines: Mapping[str, RunResult] | None = None,
+                 thresholds: Mapping[str, object] | None = None, processes: int = 1):
+        self.result = result
+        self.out_dir = os.fspath(out_dir)
+        os.makedirs(self.out_dir, exist_ok=True)
+        self.baselines = dict(baselines or {})
+        self.th = _thresholds(thresholds)
+        baselines = self.baselines
+        th = self.th
+        jobs = [
+            ('outputs.png', lambda p: plot_outputs(result, p)),
+            ('error.png', lambda p: plot_error(result, p, baselines=baselines,
+                                               threshold=float(th['recovery']))),
+            ('states.png', lambda p: plot_states(result, p)),
+            ('inputs.png', lambda p: plot_inputs(result, p)),
+            ('estimates.png', lambda p: plot_estimates(result, p)),
+        ]
+        system = _system(result)
+        if system is not None:
+            jobs += list(system.report_figures(result, baselines))
+        if _has_timing(result):
+            jobs.append(('timing.png', lambda p: plot_timing(result, p)))
+        self.jobs = [(name, job, os.path.join(self.out_dir, name)) for name, job in jobs]
+        self._pool = self._async = None
+        n = min(int(processes), len(self.jobs))
+        if n > 1 and 'fork' in mp.get_all_start_methods():
+            _JOBS[:] = self.jobs
+            self._pool = mp.get_context('fork').Pool(n)
+            # the costliest figures (most panels, baselines) first
+            first = [i for i, (name, _, _) in enumerate(self.jobs)
+                     if name in ('inputs.png', 'error.png')]
+            order = first + [i for i in range(len(self.jobs)) if i not in first]
+            self._async = self._pool.map_async(_draw_job, order, chunksize=1)
+
+    def wait(self) -> dict:
+        """Finish the figures, compute and write ``metrics.json``; return the metrics."""
+        metrics = compute_metrics(self.result, self.th)
+        if self.baselines:
+            metrics['baselines'] = {name: compute_metrics(b, self.th, label=name)
+                                    for name, b in self.baselines.items()}
+        if self._async is not None:
+            try:
+                done = self._async.get()
+            finally:
+                self._pool.close()
+                self._pool.join()
+                _JOBS.clear()
+        else:
+            _JOBS[:] = self.jobs
+            try:
+                done = [_draw_job(i) for i in range(len(self.jobs))]
+            finally:
+                _JOBS.clear()
+        errs = dict(done)
+        figures = [name for name, _, _ in self.jobs if errs.get(name, '') is None]
+        errors = {name: err for name, err in done if err is not None}
+        metrics['figures'] = figures
+        if errors:
+            metrics['figure_errors'] = errors
+        with open(os.path.join(self.out_dir, 'metrics.json'), 'w', encoding='utf-8') as fh:
+            json.dump(metrics, fh, indent=2, allow_nan=False)
+            fh.write('\n')
+        return metrics
+
+
 def write_report(result: RunResult, out_dir, *,
                  baselines: Mapping[str, RunResult] | None = None,
-                 thresholds: Mapping[str, object] | None = None) -> dict:
+                 thresholds: Mapping[str, object] | None = None, processes: int = 1) -> dict:
     """Write the figures and ``metrics.json`` of ``result`` into ``out_dir``; return the metrics.
 
     ``baselines`` maps a name (e.g. ``'frozen adaptation'``) to a comparison run of
@@ -817,43 +992,10 @@ def write_report(result: RunResult, out_dir, *,
     and is overlaid (dashed) in ``error.png``. ``thresholds``: see
     :func:`compute_metrics`. A figure that fails to draw is logged and listed under
     ``metrics['figure_errors']``; ``metrics.json`` is written regardless.
+    ``processes``: draw the figures in that many forked processes (see :class:`ReportJob`).
     """
-    out_dir = os.fspath(out_dir)
-    os.makedirs(out_dir, exist_ok=True)
-    baselines = dict(baselines or {})
-    th = _thresholds(thresholds)
-    metrics = compute_metrics(result, th)
-    if baselines:
-        metrics['baselines'] = {name: compute_metrics(b, th, label=name)
-                                for name, b in baselines.items()}
-    jobs = [
-        ('outputs.png', lambda p: plot_outputs(result, p)),
-        ('error.png', lambda p: plot_error(result, p, baselines=baselines,
-                                           threshold=float(th['recovery']))),
-        ('states.png', lambda p: plot_states(result, p)),
-        ('inputs.png', lambda p: plot_inputs(result, p)),
-        ('estimates.png', lambda p: plot_estimates(result, p)),
-    ]
-    system = _system(result)
-    if system is not None:
-        jobs += list(system.report_figures(result, baselines))
-    if _has_timing(result):
-        jobs.append(('timing.png', lambda p: plot_timing(result, p)))
-    figures, errors = [], {}
-    for name, job in jobs:
-        try:
-            job(os.path.join(out_dir, name))
-            figures.append(name)
-        except Exception as exc:  # noqa: BLE001 - a broken figure must not lose the metrics
-            _LOG.exception('report: could not draw %s', name)
-            errors[name] = f'{type(exc).__name__}: {exc}'
-    metrics['figures'] = figures
-    if errors:
-        metrics['figure_errors'] = errors
-    with open(os.path.join(out_dir, 'metrics.json'), 'w', encoding='utf-8') as fh:
-        json.dump(metrics, fh, indent=2, allow_nan=False)
-        fh.write('\n')
-    return metrics
+    return ReportJob(result, out_dir, baselines=baselines, thresholds=thresholds,
+                     processes=processes).wait()
 
 
 def _csv_name(s: str) -> str:

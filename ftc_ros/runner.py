@@ -23,23 +23,84 @@ def run_baselines(scn) -> Dict[str, RunResult]:
     return out
 
 
-def write_run(result: RunResult, scn, out: Path, baselines=None) -> dict:
-    """Bag to ``out/bag``, report to ``out/report``; returns the metrics."""
+def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int = 1,
+              timings: dict | None = None) -> dict:
+    """Bag to ``out/bag``, report to ``out/report``; returns the metrics.
+
+    ``processes`` > 1: the figures are drawn by that many forked processes while
+    this one writes the bag (call it with no other thread running). ``timings``:
+    filled with the wall time (s) of ``bag`` and ``report`` (the wait after the bag).
+    """
+    import time
+    timings = {} if timings is None else timings
     from .bag import provenance_info, write_result
-    from .report import write_report
-    out = Path(out)
     from .params import to_params_yaml
+    from .report import ReportJob
+    out = Path(out)
+    report = ReportJob(result, out / 'report', baselines=baselines or None,
+                       thresholds={'recovery': scn.recovery_threshold}, processes=processes)
     # the bag records the parameters the run used (file plus --set), as a params file
     text = f'# {scn.file} as run\n' + to_params_yaml({k: v for k, v in scn.params.items()
                                                       if v is not None})
+    t0 = time.perf_counter()
     write_result(result, out / 'bag', scenario_text=text, provenance=provenance_info(),
                  compression='zstd')
-    return write_report(result, out / 'report', baselines=baselines or None,
-                        thresholds={'recovery': scn.recovery_threshold})
+    t1 = time.perf_counter()
+    metrics = report.wait()
+    timings['bag'] = t1 - t0
+    timings['report'] = time.perf_counter() - t1
+    return metrics
 
 
-def run_offline_to(scn, out: Path, baselines: bool = True) -> dict:
-    """``ftc-ros run --mode offline``: main run + baselines, bag and report."""
-    res = run_offline_any(scn)
-    base = run_baselines(scn) if baselines else {}
-    return write_run(res, scn, out, base)
+def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True,
+                   parallel: bool | None = None, timings: dict | None = None) -> dict:
+    """``ftc-ros run --mode offline``: main run + baselines, bag and report.
+
+    Where this process may use more than one CPU (``parallel=None``: see
+    :func:`ftc_ros.cpus.usable_cpus`), the baselines run in a thread beside the
+    main run (the compiled kernels release the GIL), and the figures are drawn
+    by forked processes while the bag is written. Results are the same either
+    way (each run is deterministic and shares nothing with the others).
+    Progress: steps of the main run, see :class:`ftc_ros.progress.Progress`.
+    ``timings``: filled with wall times (s): ``engine`` (the main run), ``baselines``
+    (the wait for them after it, or their run), ``bag``, ``report``.
+    """
+    import threading
+    import time
+    timings = {} if timings is None else timings
+
+    from .core.blocks import report_progress
+    from .cpus import usable_cpus
+    from .progress import Progress
+    cpus = usable_cpus()
+    if parallel is None:
+        parallel = cpus > 1
+    base: Dict[str, RunResult] = {}
+    failed: list = []
+
+    def baseline_thread() -> None:
+        try:
+            base.update(run_baselines(scn))
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            failed.append(exc)
+
+    worker = None
+    if baselines and parallel and getattr(scn, 'baselines', None):
+        worker = threading.Thread(target=baseline_thread, name='baselines', daemon=True)
+        worker.start()
+    steps = int(round(float(scn.duration) / float(scn.dt)))
+    t0 = time.perf_counter()
+    with Progress(total=steps, dt=scn.dt, desc='offline', enabled=progress) as bar, \
+            report_progress(lambda k, _K: bar.update(k)):
+        res = run_offline_any(scn)
+    t1 = time.perf_counter()
+    if worker is not None:
+        worker.join()
+        if failed:
+            raise failed[0]
+    elif baselines:
+        base = run_baselines(scn)
+    timings['engine'] = t1 - t0
+    timings['baselines'] = time.perf_counter() - t1
+    return write_run(res, scn, out, base, processes=min(cpus, 2) if parallel else 1,
+                     timings=timings)

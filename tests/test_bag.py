@@ -573,6 +573,45 @@ def test_write_result_bulk_path_writes_every_message_in_step_order(tmp_path):
     assert_same_result(res, bag.read_result(path))
 
 
+def test_bulk_chunks_and_compression_threads_change_no_message(tmp_path):
+    """Bulk chunks and compression threads write the same messages as small inline chunks.
+
+    The bulk path (1 MiB chunks cut from the packed rows, zstd in 2 threads) against
+    small chunks written inline, with and without compression: the same messages in
+    the same order, read back by rosbags and by mcap + mcap_ros2 (CRCs checked), and
+    through the index.
+    """
+    res = make_result(k_steps=12_000)
+    variants = {
+        'bulk': bag.write_result(res, tmp_path / 'bulk', compression='zstd',
+                                 compress_threads=2),
+        'inline': bag.write_result(res, tmp_path / 'inline', chunk_size=32768,
+                                   compression=None, compress_threads=0),
+        'tiny': bag.write_result(res, tmp_path / 'tiny', chunk_size=1000,
+                                 compression='zstd', compress_threads=1),
+    }
+    from mcap.reader import make_reader
+    decoded = {}
+    for name, path in variants.items():
+        with open(mcap_of(path), 'rb') as f:
+            summary = make_reader(f).get_summary()
+        decoded[name] = (read_rosbags(path), read_mcap_ros2(mcap_of(path)))
+        assert summary.statistics.message_count == 5 * 12_000 + len(res.failures) + 1
+        assert sum(summary.statistics.channel_message_counts.values()) == \
+            summary.statistics.message_count
+        if name == 'bulk':
+            assert len(summary.chunk_indexes) < 40      # ~1 MiB chunks
+            assert {c.compression for c in summary.chunk_indexes} == {'zstd'}
+    for name in ('inline', 'tiny'):
+        assert decoded[name][0] == decoded['bulk'][0], name
+        assert decoded[name][1] == decoded['bulk'][1], name
+    raw = {name: [(tp, t, bytes(m)) for tp, t, m in
+                  bag.read_messages(path, list(bag.CONTRACT_TOPICS), raw=True)]
+           for name, path in variants.items()}
+    assert raw['bulk'] == raw['inline'] == raw['tiny']
+    assert_same_result(res, bag.read_result(variants['bulk']))
+
+
 # ---------------------------------------------------------------------------------------
 # bad input
 # ---------------------------------------------------------------------------------------

@@ -281,6 +281,77 @@ def test_envelope_keeps_spikes_and_limits_points():
     assert len(short_t) == 100 and np.array_equal(short_y, y[:100])
 
 
+def _column_extremes(line, t, y):
+    """Per device pixel column (floor of x in pixels through the line's transform): min, max."""
+    xy = np.column_stack([t, np.where(np.isfinite(y), y, 0.0)])
+    col = np.floor(line.get_transform().transform(xy)[:, 0]).astype(np.int64)
+    out = {}
+    for c, v in zip(col, y, strict=True):
+        if np.isfinite(v):
+            lo, hi = out.get(c, (v, v))
+            out[c] = (min(lo, v), max(hi, v))
+    return out
+
+
+@pytest.mark.parametrize('size', [(10.0, 4.0), (3.3, 2.0)])
+def test_drawn_curves_keep_every_pixel_columns_min_and_max(tmp_path, size):
+    """A figure's decimated curves show, in every pixel column, the full data's min and max.
+
+    400 000 samples with isolated one-sample spikes and a gap; the drawn line has a few
+    thousand points; the check maps both through the drawn transform, as Agg does.
+    """
+    from matplotlib.figure import Figure
+    n = 400_000
+    t = np.arange(n) * 5e-4
+    rng = np.random.default_rng(7)
+    y = np.sin(0.3 * t) + 0.01 * rng.standard_normal(n)
+    spikes = rng.choice(n, 25, replace=False)
+    y[spikes] = rng.uniform(-30, 30, spikes.size)
+    y[123_456:123_500] = np.nan
+    fig = Figure(figsize=size, dpi=110, layout='constrained')
+    ax = fig.subplots()
+    line = report.curve(ax, t, y, lw=1.0)
+    ax.set_title('spikes')
+    fig.savefig(tmp_path / 'spikes.png')
+    td, yd = line.get_data()
+    assert 0 < len(td) < 5 * size[0] * 110     # a few points per pixel column, not 400 000
+    full = _column_extremes(line, t, y)
+    drawn = _column_extremes(line, np.asarray(td), np.asarray(yd))
+    assert drawn == full
+    assert np.isnan(yd).any()                  # the gap stays a gap
+    # the old sample-count buckets (4000 points) lose column extremes: the check can fail
+    te, ye = report.envelope(t, y)
+    assert _column_extremes(line, te, ye) != full
+
+
+def test_report_figures_are_drawn_from_full_data_envelopes(tmp_path):
+    """Every curve of the report figures keeps its pixel columns' extremes (one-step spike)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    from matplotlib.figure import Figure
+    res = make_result(k=60_000)
+    drawn = []
+    orig = Figure.savefig
+
+    def spy(fig, *a, **kw):
+        orig(fig, *a, **kw)
+        drawn.extend(ln for ax in fig.axes for ln in ax.lines
+                     if isinstance(ln, report.EnvelopeLine))
+    Figure.savefig = spy
+    try:
+        report.plot_inputs(res, str(tmp_path / 'inputs.png'))
+    finally:
+        Figure.savefig = orig
+    assert len(drawn) == 8                      # v and u of 4 actuators
+    for line in drawn:
+        t, y = line._full
+        td, yd = line.get_data()
+        assert len(td) < 10_000
+        assert _column_extremes(line, np.asarray(td), np.asarray(yd)) == \
+            _column_extremes(line, t, y)
+    assert max(line.get_data()[1].max() for line in drawn) == 25.0   # the spike is drawn
+
+
 def test_many_actuators_close_failures_and_restore(tmp_path):
     """Close failures share a label; a restore ends a window but is no failure."""
     # 8 actuators (two-column grid), two failures 1.5 s apart (one shared label) and a

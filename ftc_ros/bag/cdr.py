@@ -141,27 +141,85 @@ class RowPacker:
             base += MSG_HEADER_SIZE + 4 + layout.size
         self.row_size = base
         self.dtype = _structured(items, base)
+        self._row: np.ndarray | None = None
 
-    def pack(self, times_ns: np.ndarray, columns: Sequence[Mapping[str, Any]]) -> np.ndarray:
-        """Rows for log times ``times_ns``; ``columns[i]``: field path -> per-row values."""
-        m = len(times_ns)
-        arr = np.zeros(m, dtype=self.dtype)
+    def _template(self) -> np.ndarray:
+        """One row with every constant byte set (record headers, encapsulation, strings)."""
+        row = np.zeros(1, dtype=self.dtype)
         enc = np.frombuffer(CDR_LE, dtype=np.uint8)
         for i, layout in enumerate(self.layouts):
             p = f'{i}/'
-            arr[p + '#op'] = OP_MESSAGE
-            arr[p + '#len'] = 22 + 4 + layout.size
-            arr[p + '#cid'] = self.parts[i][0]
-            arr[p + '#log'] = times_ns
-            arr[p + '#pub'] = times_ns
-            arr[p + '#enc'] = enc
+            row[p + '#op'] = OP_MESSAGE
+            row[p + '#len'] = 22 + 4 + layout.size
+            row[p + '#cid'] = self.parts[i][0]
+            row[p + '#enc'] = enc
             for j, (_, data) in enumerate(layout.blobs):
-                arr[f'{p}#blob{j}'] = np.frombuffer(data, dtype=np.uint8)
+                row[f'{p}#blob{j}'] = np.frombuffer(data, dtype=np.uint8)
+        return row
+
+    def pack(self, times_ns: np.ndarray, columns: Sequence[Mapping[str, Any]],
+             out: np.ndarray | None = None) -> np.ndarray:
+        """Rows for log times ``times_ns``; ``columns[i]``: field path -> per-row values.
+
+        The constant bytes come from one template row (a byte-wise broadcast copy), so only
+        the log times and the given fields are written per row. ``out``: a
+        structured array of at least ``len(times_ns)`` rows to fill (reused
+        between blocks); the rows are returned.
+        """
+        m = len(times_ns)
+        if self._row is None:
+            self._row = self._template()
+            self._slots = [[(path, np.dtype(fmt if not shape else (fmt, shape)),
+                             self.dtype.fields[f'{i}/{path}'][1])
+                            for path, fmt, _, shape in layout.fields]
+                           for i, layout in enumerate(self.layouts)]
+        arr = np.empty(m, dtype=self.dtype) if out is None or len(out) < m else out[:m]
+        dst = arr.view(np.uint8).reshape(m, -1)
+        # raw bytes, padding included (a structured assignment would skip the padding)
+        dst[:] = self._row.view(np.uint8)
+        put = _put_bytes()
+        times = _row_bytes(times_ns, np.dtype('<u8'), m)
+        for i, slots in enumerate(self._slots):
+            base = self.parts[i][1]
+            put(dst, times, base + 15)      # log time
+            put(dst, times, base + 23)      # publish time
             cols = columns[i]
-            for path, _, _, _ in layout.fields:
+            for path, dtype, off in slots:
                 if path in cols:
-                    arr[p + path] = cols[path]
+                    put(dst, _row_bytes(cols[path], dtype, m), off)
         return arr
+
+
+def _row_bytes(values: Any, dtype: np.dtype, m: int) -> np.ndarray:
+    """``values`` (per row, or one value for all) as an (m, itemsize) uint8 array."""
+    a = np.asarray(values)
+    if a.dtype != dtype.base or a.shape != (m, *dtype.shape):
+        a = np.broadcast_to(np.asarray(values, dtype=dtype.base), (m, *dtype.shape))
+    return np.ascontiguousarray(a).reshape(m, -1).view(np.uint8)
+
+
+_PUT = None
+
+
+def _put_bytes():
+    """The compiled byte copier ``put(dst, src, off)``: ``dst[:, off:off + w] = src`` row by row.
+
+    numpy's structured-field assignment costs ~35 ns per field and row; this
+    loop ~14 ns (``bench/bench_bag.py``). Compiled on first use (numba is not
+    imported with the bag package: the recorder never packs rows).
+    """
+    global _PUT
+    if _PUT is None:
+        from ..core.jit import njit
+
+        @njit
+        def put(dst, src, off):  # pragma: no cover - compiled
+            m, w = src.shape
+            for r in range(m):
+                for j in range(w):
+                    dst[r, off + j] = src[r, j]
+        _PUT = put
+    return _PUT
 
 
 def flatten(msg: Any, msgtype: str, store: Any, prefix: str = '',

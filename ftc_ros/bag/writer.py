@@ -20,11 +20,13 @@ live recorder's writer and the measured comparison (``bench/bench_bag.py``).
 """
 from __future__ import annotations
 
+import collections
 import contextlib
 import itertools
 import json
 import os
 import struct
+import threading
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -41,6 +43,11 @@ from .common import (CONTRACT_TOPICS, FAILURE_MODES, FAILURE_SOURCES, MCAP_MAGIC
 from .provenance import dist_version, flat_strings, provenance_info
 from .qos import default_qos_yaml, parse_qos, qos_yaml
 from .types import constants, message, msgdef_text, require_type, stamp, type_hash, typestore
+
+
+#: zstd level of compressed chunks (1: about 2x the speed of the default 3, 4 % larger)
+ZSTD_LEVEL = 1
+_THREAD = threading.local()
 
 
 class _Channel:
@@ -96,10 +103,16 @@ class BagWriter:
 
     def __init__(self, path: os.PathLike | str, *, chunk_size: int = 32768,
                  compression: str | None = None, scenario_text: str | None = None,
-                 provenance: Mapping[str, Any] | None = None, mcap_name: str | None = None):
+                 provenance: Mapping[str, Any] | None = None, mcap_name: str | None = None,
+                 compress_threads: int = 0, fsync: bool = True):
         """Create ``path`` (new, or an empty directory) and start the MCAP file.
 
         ``mcap_name``: the file's name (default ``<directory name>_0.mcap``, as rosbag2).
+        ``compress_threads``: chunks are checksummed and compressed by this many
+        threads while the caller packs the next ones (zstd and zlib release the
+        GIL; 0: in the caller's thread); the file keeps chunk order.
+        ``fsync``: sync the file to disk on close (the recorder's crash safety; a
+        bag written in bulk after a run can leave that to the OS).
         """
         if compression not in (None, '', 'none', 'zstd'):
             raise ValueError(f"compression: expected None or 'zstd', found {compression!r}")
@@ -111,6 +124,13 @@ class BagWriter:
                            f'not overwriting')
         self._compression = 'zstd' if compression == 'zstd' else ''
         self.chunk_size = int(chunk_size)
+        self._fsync = bool(fsync)
+        self._pool = None
+        self._sealed: collections.deque = collections.deque()
+        if int(compress_threads) > 0:
+            from concurrent.futures import ThreadPoolExecutor
+            self._pool = ThreadPoolExecutor(int(compress_threads),
+                                            thread_name_prefix='bag-compress')
         self.path.mkdir(parents=True, exist_ok=True)
         name = self.path.resolve().name or 'bag'
         self.mcap_path = self.path / (Path(mcap_name).name if mcap_name else f'{name}_0.mcap')
@@ -149,7 +169,7 @@ class BagWriter:
         self._zstd = None
         if self._compression:
             import zstandard
-            self._zstd = zstandard.ZstdCompressor()
+            self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._pos = 0
         self._schema_records: list[Any] = []
         self._channel_records: list[Any] = []
@@ -319,6 +339,8 @@ class BagWriter:
         """Append rows of equal size, each a run of complete Message records at one log time.
 
         ``parts``: (channel id, offset of the record inside the row) per record.
+        Whole chunks are cut from ``rows`` without copying when no chunk is in
+        progress (the bulk path); the rest goes to the chunk in progress.
         """
         self._check_open()
         n = len(times)
@@ -328,44 +350,37 @@ class BagWriter:
             self._emit_info(int(times[0]))
         chans = {c.id: c for c in self._channels.values()}
         rows = memoryview(np.ascontiguousarray(rows).view(np.uint8).reshape(-1))
+        times = np.ascontiguousarray(times, dtype=np.uint64)
+        per_chunk = max(1, -(-self.chunk_size // row_size))
         i = 0
         while i < n:
-            room = self.chunk_size - len(self._buf)
-            m = min(n - i, max(1, -(-room // row_size)))
-            base = len(self._buf)
-            self._buf += rows[i * row_size:(i + m) * row_size]
-            t = np.ascontiguousarray(times[i:i + m], dtype=np.uint64)
-            if int(t[0]) < self._chunk_t1 or np.any(t[1:] < t[:-1]):
+            direct = not self._buf and not self._chunk_msgs and n - i >= per_chunk
+            m = min(n - i, per_chunk if direct else
+                    max(1, -(-(self.chunk_size - len(self._buf)) // row_size)))
+            t = times[i:i + m]
+            if direct:
+                self._buf = rows[i * row_size:(i + m) * row_size]   # a view: no copy
+                base = 0
+            else:
+                base = len(self._buf)
+                self._buf += rows[i * row_size:(i + m) * row_size]
+            if int(t[0]) < self._chunk_t1 or (m > 1 and bool(np.any(t[1:] < t[:-1]))):
                 self._chunk_sorted = False
-            rel = np.arange(m, dtype=np.uint64) * np.uint64(row_size) + np.uint64(base)
+            rel = np.arange(base, base + m * row_size, row_size, dtype=np.uint64)
             for cid, off in parts:
                 self._bulk_idx.setdefault(cid, []).append((t, rel + np.uint64(off)))
                 chans[cid].count += m
             self.message_count += m * len(parts)
             self._chunk_msgs += m * len(parts)
-            self._note_time(int(t.min()), int(t.max()))
+            self._note_time(int(t[0]) if self._chunk_sorted else int(t.min()),
+                            int(t[-1]) if self._chunk_sorted else int(t.max()))
             i += m
             if len(self._buf) >= self.chunk_size:
                 self._close_chunk()
 
-    def _close_chunk(self) -> None:
-        if self._chunk_msgs == 0:
-            return
-        data = bytes(self._buf)
-        crc = zlib.crc32(data)
-        payload = self._zstd.compress(data) if self._zstd is not None else data
-        comp = self._compression.encode()
-        # Chunk record (mcap.records.Chunk's layout, packed in one go)
-        head = struct.pack('<BQQQQI', 0x06, 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(payload),
-                           self._chunk_t0, self._chunk_t1, len(data), crc)
-        chunk_rec = b''.join((head, struct.pack('<I', len(comp)), comp,
-                              struct.pack('<Q', len(payload)), payload))
-        chunk_start = self._pos
-        self._write(chunk_rec)
-        index_start = self._pos
-        offsets: dict[int, int] = {}
-        pieces = []
-        pos = index_start
+    def _chunk_indexes(self) -> list[tuple[int, bytes]]:
+        """(channel id, MessageIndex record) of the chunk in progress, offsets in the chunk."""
+        out = []
         for cid in sorted(set(self._idx) | set(self._bulk_idx)):
             ts = []
             os_ = []
@@ -386,27 +401,77 @@ class BagWriter:
                 entries[:, 0] = t_all[order]
                 entries[:, 1] = o_all[order]
             body = entries.tobytes()
-            rec = struct.pack('<BQHI', OP_MESSAGE_INDEX, 2 + 4 + len(body), cid,
-                              len(body)) + body
+            out.append((cid, struct.pack('<BQHI', OP_MESSAGE_INDEX, 2 + 4 + len(body), cid,
+                                         len(body)) + body))
+        return out
+
+    @staticmethod
+    def _seal(data: Any, zstd: Any) -> tuple[int, Any]:
+        """(CRC of the chunk's records, its payload): run in a compression thread or inline.
+
+        ``zstd``: the writer's compressor (inline) or ``True`` (a compression
+        thread: zstandard compressors are not thread-safe, each thread has its own).
+        """
+        if zstd is True:
+            zstd = getattr(_THREAD, 'zstd', None)
+            if zstd is None:
+                import zstandard
+                zstd = _THREAD.zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        return zlib.crc32(data), (zstd.compress(data) if zstd is not None else data)
+
+    def _close_chunk(self) -> None:
+        if self._chunk_msgs == 0:
+            return
+        data = self._buf if isinstance(self._buf, memoryview) else bytes(self._buf)
+        job = (len(data), self._chunk_t0, self._chunk_t1, self._chunk_indexes())
+        if self._pool is not None:
+            zstd = True if self._zstd is not None else None     # the thread's own compressor
+            self._sealed.append((self._pool.submit(self._seal, data, zstd), job))
+            self._new_chunk()
+            while len(self._sealed) > 2 * self._pool._max_workers or (
+                    self._sealed and self._sealed[0][0].done()):
+                self._write_sealed()
+            return
+        self._sealed.append((self._seal(data, self._zstd), job))
+        self._new_chunk()
+        self._write_sealed()
+
+    def _write_sealed(self) -> None:
+        """Write the oldest sealed chunk: Chunk record, MessageIndex records, ChunkIndex entry."""
+        sealed, (size, t0, t1, indexes) = self._sealed.popleft()
+        crc, payload = sealed.result() if hasattr(sealed, 'result') else sealed
+        comp = self._compression.encode()
+        # Chunk record (mcap.records.Chunk's layout), written in pieces (no copy of the payload)
+        head = struct.pack('<BQQQQI', 0x06, 8 + 8 + 8 + 4 + 4 + len(comp) + 8 + len(payload),
+                           t0, t1, size, crc)
+        chunk_start = self._pos
+        self._write(b''.join((head, struct.pack('<I', len(comp)), comp,
+                              struct.pack('<Q', len(payload)))))
+        self._write(payload)
+        chunk_len = self._pos - chunk_start
+        index_start = self._pos
+        offsets: dict[int, int] = {}
+        pos = index_start
+        for cid, rec in indexes:
             offsets[cid] = pos
             pos += len(rec)
-            pieces.append(rec)
-        self._write(b''.join(pieces))
+        self._write(b''.join(rec for _, rec in indexes))
         # ChunkIndex record for the summary (mcap.records.ChunkIndex's layout)
         offs = b''.join(struct.pack('<HQ', c, o) for c, o in offsets.items())
         body = b''.join((
-            struct.pack('<QQQQI', self._chunk_t0, self._chunk_t1, chunk_start, len(chunk_rec),
-                        len(offs)), offs,
+            struct.pack('<QQQQI', t0, t1, chunk_start, chunk_len, len(offs)), offs,
             struct.pack('<QI', self._pos - index_start, len(comp)), comp,
-            struct.pack('<QQ', len(payload), len(data))))
+            struct.pack('<QQ', len(payload), size)))
         self._chunk_index.append(struct.pack('<BQ', 0x08, len(body)) + body)
-        self._file.flush()
-        self._new_chunk()
+        if self._pool is None or not self._sealed:
+            self._file.flush()
 
     def flush(self) -> None:
         """Close the chunk in progress (if any) and flush it to the OS."""
         self._check_open()
         self._close_chunk()
+        while self._sealed:
+            self._write_sealed()
         self._file.flush()
 
     def _metadata_dict(self) -> dict[str, Any]:
@@ -443,9 +508,12 @@ class BagWriter:
         self.add_metadata('rosbag2', {'serialized_metadata': meta_text.rstrip('\n')})
         self._finish()
         self._file.flush()
-        os.fsync(self._file.fileno())
+        if self._fsync:
+            os.fsync(self._file.fileno())
         self._file.close()
         self._closed = True
+        if self._pool is not None:
+            self._pool.shutdown()
         text = yaml.dump({'rosbag2_bagfile_information': meta}, Dumper=_LiteralDumper,
                          sort_keys=False, default_flow_style=False, allow_unicode=True,
                          width=1 << 16)
@@ -522,7 +590,9 @@ class BagWriter:
 
 
 
-_BLOCK_STEPS = 16384
+_BLOCK_STEPS = 4096   # rows of a block stay in cache while their fields are filled
+#: chunk size of bags written in bulk (write_result)
+BULK_CHUNK = 1 << 20
 
 
 def _series_shape(a: np.ndarray, k: int, what: str) -> np.ndarray:
@@ -559,8 +629,8 @@ def _failure_message(f: Any, event_id: int, t_ns: int) -> Any:
 
 
 def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None = None,
-                 provenance: Mapping[str, Any] | None = None, *, chunk_size: int = 32768,
-                 compression: str | None = None) -> Path:
+                 provenance: Mapping[str, Any] | None = None, *, chunk_size: int = BULK_CHUNK,
+                 compression: str | None = None, compress_threads: int | None = None) -> Path:
     """Write a :class:`ftc_ros.core.result.RunResult` as a bag with the contract topics.
 
     Per step k (header.stamp = log time = k * dt_ns, dt_ns = round(dt * 1e9)):
@@ -572,8 +642,15 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
     shapes and run information go to the ``ftc_ros.series`` record (JSON) that
     :func:`ftc_ros.bag.result.result_from_bag` reads back. ``provenance`` defaults to
     :func:`provenance_info`. Other ``extra`` series and ``timing`` are not
-    stored. Messages are packed with numpy (fixed layouts), not one by one.
+    stored. Messages are packed with numpy (fixed layouts), not one by one, into
+    chunks of ``chunk_size`` bytes (1 MiB, as rosbags writes them) cut from the
+    packed rows without a copy; ``compress_threads`` (default: one per CPU this
+    process may use, at most 2) checksum and compress them meanwhile. The file is
+    not fsynced (the run can be written again; the live recorder syncs).
     """
+    if compress_threads is None:
+        from ftc_ros.cpus import usable_cpus
+        compress_threads = min(2, usable_cpus())
     k_steps = int(np.asarray(result.t).shape[0])
     dt = float(result.dt)
     dt_ns = round(dt * 1e9)
@@ -624,7 +701,8 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
         return Layout(msgtype, {'header.frame_id': '', **vals})
 
     with BagWriter(path, chunk_size=chunk_size, compression=compression,
-                   scenario_text=scenario_text, provenance=provenance) as writer:
+                   scenario_text=scenario_text, provenance=provenance,
+                   compress_threads=compress_threads, fsync=False) as writer:
         series_json = json.dumps(series, sort_keys=True)
         writer.add_metadata(META_SERIES, {'json': series_json})
         writer.set_custom_data(META_SERIES, series_json)

@@ -7,7 +7,9 @@ the actuator layer's fired events, v and u from inside it, and
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, List
+import contextlib
+import contextvars
+from typing import Callable, Dict, Iterator, List, Optional
 
 import numpy as np
 
@@ -36,20 +38,41 @@ def log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u):
 
 
 
+_PROGRESS: contextvars.ContextVar[Optional[Callable[[int, int], None]]] = \
+    contextvars.ContextVar('ftc_ros_block_progress', default=None)
+
+
+@contextlib.contextmanager
+def report_progress(callback: Callable[[int, int], None]) -> Iterator[None]:
+    """Within the block, :func:`drive_blocks` calls ``callback(steps_done, K)`` after each block.
+
+    A context variable: other threads (baselines run beside the main run) do not report.
+    """
+    token = _PROGRESS.set(callback)
+    try:
+        yield
+    finally:
+        _PROGRESS.reset(token)
+
+
 def drive_blocks(K: int, block: Callable, logs: Dict[str, np.ndarray]):
     """Run a compiled block kernel over K steps, BLOCK steps per call (every system).
 
     ``block(k, count, log_slice, nfl) -> (done, status, nfl)`` runs steps k .. k+count-1
     into the preallocated logs; nfl counts the fired-event rows. Stops at the first
     nonzero plant status, trims the logs to the steps done; returns (steps, status, nfl).
+    Progress goes to the callback of :func:`report_progress`, if one is set.
     """
     k = 0
     status = 0
     nfl = 0
+    progress = _PROGRESS.get()
     while k < K:
         cnt = min(BLOCK - (k % BLOCK), K - k)
         done, status, nfl = block(k, cnt, slice(k, k + cnt), nfl)
         k += done
+        if progress is not None:
+            progress(k, K)
         if status != 0:
             break
     for key in logs:

@@ -13,7 +13,7 @@ import numpy as np
 from ...core.result import RunResult
 from ...report import (_BASELINE_COLORS, _MAIN_COLOR, _as_float, _cols, _end_marker,
                        _fig_legend, _finish_time_axes, _finite_max, _legend, _names, _panels,
-                       _save, envelope)
+                       _save, curve)
 
 
 def object_error_metrics(result: RunResult) -> dict:
@@ -54,9 +54,9 @@ def plot_object_errors(result: RunResult, path: str, *,
                 _cols(b.extra['velocity_error'], bk) if b.extra and
                 'velocity_error' in b.extra else None)
             if bcol is not None and i < bcol.shape[1] and bk:
-                ax.plot(*envelope(b.t, bcol[:, i]), ls='--', lw=1.0,
+                curve(ax, b.t, bcol[:, i], ls='--', lw=1.0,
                         color=_BASELINE_COLORS[j % len(_BASELINE_COLORS)], label=name)
-        ax.plot(*envelope(result.t, col), color=_MAIN_COLOR, lw=1.3,
+        curve(ax, result.t, col, color=_MAIN_COLOR, lw=1.3,
                 label=f'{result.controller} (this run)')
         ax.set_ylabel(label, fontsize=8)
     _fig_legend(fig, axes[0])
@@ -80,7 +80,7 @@ def plot_joint_torques(result: RunResult, path: str) -> None:
                                result=result, t_div=t_div, row_h=2.4)
     for ax, (robot, idx) in zip(axes, robots.items(), strict=False):
         for j in idx:
-            ax.plot(*envelope(result.t, u[:, j]), lw=1.2, label=names[j])
+            curve(ax, result.t, u[:, j], lw=1.2, label=names[j])
         ax.set_ylabel(f'{robot} [N m]')
         _legend(ax, loc='best')
     _finish_time_axes(axes, ncols, result, t_div)
