@@ -23,12 +23,18 @@ def _fmt_s(s: float) -> str:
 
 
 class Progress:
-    """Steps done out of ``total`` (each ``dt`` s of simulated time)."""
+    """Steps done out of ``total`` (each ``dt`` s of simulated time).
 
-    def __init__(self, total: int, dt: float, desc: str = '', stream: Optional[TextIO] = None,
-                 every_s: float = 5.0, enabled: bool = True):
+    ``dt=None``: work that is not simulated time (``unit``: what is counted, e.g.
+    ``B`` for the bytes of a bag being read, ``figure``).
+    """
+
+    def __init__(self, total: int, dt: Optional[float], desc: str = '',
+                 stream: Optional[TextIO] = None, every_s: float = 5.0, enabled: bool = True,
+                 unit: str = 'step'):
         self.total = max(int(total), 1)
-        self.dt = float(dt)
+        self.dt = float(dt) if dt else None
+        self.unit = unit
         self.desc = desc
         self.stream = stream or sys.stderr
         self.every_s = float(every_s)
@@ -45,8 +51,9 @@ class Progress:
                 tqdm = None
             if tqdm is not None:
                 tqdm.monitor_interval = 0    # no monitor thread (runs fork worker processes)
-                self.bar = tqdm(total=self.total, desc=desc, unit='step', file=self.stream,
-                                dynamic_ncols=True, smoothing=0.1, leave=True)
+                self.bar = tqdm(total=self.total, desc=desc, unit=unit, file=self.stream,
+                                dynamic_ncols=True, smoothing=0.1, leave=True,
+                                unit_scale=unit == 'B', unit_divisor=1024 if unit == 'B' else 1000)
 
     def rate(self) -> float:
         """Steps per second since the start."""
@@ -56,9 +63,14 @@ class Progress:
         """The plain progress line."""
         r = self.rate()
         eta = (self.total - self.step) / r if r > 0 else float('inf')
+        tail = f'elapsed {_fmt_s(time.monotonic() - self.t0)}, ETA {_fmt_s(eta)}'
+        if self.dt is None:
+            if self.unit == 'B':
+                return (f'{self.desc}: {self.step / 2**20:.1f} of {self.total / 2**20:.1f} MiB, '
+                        f'{r / 2**20:.1f} MiB/s, {tail}')
+            return f'{self.desc}: {self.step}/{self.total} {self.unit}s, {tail}'
         return (f'{self.desc}: step {self.step}/{self.total} (t = {self.step * self.dt:.1f} s '
-                f'of {self.total * self.dt:.1f} s), {r:.0f} steps/s, '
-                f'elapsed {_fmt_s(time.monotonic() - self.t0)}, ETA {_fmt_s(eta)}')
+                f'of {self.total * self.dt:.1f} s), {r:.0f} steps/s, {tail}')
 
     def update(self, step: int) -> None:
         """The work reached ``step`` (absolute; never moves back)."""
@@ -69,7 +81,8 @@ class Progress:
         if self.bar is not None:
             self.bar.update(step - self.step)
             self.step = step
-            self.bar.set_postfix_str(f't = {step * self.dt:.1f} s', refresh=False)
+            if self.dt is not None:
+                self.bar.set_postfix_str(f't = {step * self.dt:.1f} s', refresh=False)
             return
         self.step = step
         now = time.monotonic()

@@ -29,6 +29,7 @@ import math
 import multiprocessing as mp
 import os
 import re
+import threading
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -942,7 +943,9 @@ class ReportJob:
         self.jobs = [(name, job, os.path.join(self.out_dir, name)) for name, job in jobs]
         self._pool = self._async = None
         n = min(int(processes), len(self.jobs))
-        if n > 1 and 'fork' in mp.get_all_start_methods():
+        # fork only a process with no other threads (a forked copy of a lock another thread
+        # holds would never be released: rclpy's executors, bag compression threads)
+        if n > 1 and 'fork' in mp.get_all_start_methods() and threading.active_count() == 1:
             _JOBS[:] = self.jobs
             self._pool = mp.get_context('fork').Pool(n)
             # the costliest figures (most panels, baselines) first

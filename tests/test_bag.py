@@ -748,7 +748,7 @@ def test_killed_writer_keeps_closed_chunks(tmp_path, compression):
         list(bag.read_messages(copy))
     scan = bag.scan_mcap([copy], tolerant=True)      # what a repair tool would recover
     assert not scan.complete
-    assert sum(len(m[0]) for m in scan.msgs.values()) == got
+    assert sum(len(m) for m in scan.msgs.values()) == got
     with pytest.raises(bag.BagError, match=r'no metadata\.yaml'):
         list(bag.read_messages(path))
     w.close()

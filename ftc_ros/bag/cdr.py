@@ -278,11 +278,43 @@ class RawMessages:
             return np.frombuffer(b''.join(self.items), dtype=np.uint8)
         out = np.empty((len(self), size), dtype=np.uint8)
         cols = np.arange(size, dtype=np.int64)
+        gather = _gather_rows()
         for s, buf in enumerate(self.spaces):
             sel = np.nonzero(self.space == s)[0]
-            if len(sel):
+            if len(sel) and gather is not None:
+                gather(out, buf, self.offsets, sel)
+            elif len(sel):
                 out[sel] = buf[self.offsets[sel][:, None] + cols]
         return out.reshape(-1)
+
+
+_GATHER = None
+
+
+def _gather_rows():
+    """The compiled ``gather(out, buf, offsets, sel)``: each message's bytes into its row.
+
+    ``out[i] = buf[offsets[i]:offsets[i] + size]`` for i in ``sel`` (numpy's
+    fancy-index gather builds an n x size index array first).
+
+    None with ``FTC_ROS_NO_JIT=1`` (numpy then).
+    """
+    global _GATHER
+    if _GATHER is None:
+        import os
+        if os.environ.get('FTC_ROS_NO_JIT') == '1':
+            return None
+        from ..core.jit import njit
+
+        @njit
+        def gather(out, buf, offsets, sel):  # pragma: no cover - compiled
+            size = out.shape[1]
+            for i in sel:
+                o = offsets[i]
+                for j in range(size):
+                    out[i, j] = buf[o + j]
+        _GATHER = gather
+    return _GATHER
 
 
 def _filled(n: int, value: Any) -> np.ndarray:
