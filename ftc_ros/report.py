@@ -229,26 +229,17 @@ class EnvelopeLine(Line2D):
         n = t.shape[0]
         if n <= 2:
             return t, y
-        xy = np.column_stack([t, np.where(np.isnan(y), 0.0, y)])
-        xpix = self.get_transform().transform(xy)[:, 0]
-        col = np.floor(xpix)
-        starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
-        if starts.size * 4 >= n:        # fewer samples than columns: draw them all
+        trans = self.get_transform()
+        if self.axes is not None and self.axes.get_xscale() == 'linear':
+            # x pixel = a t + e: the affine part's x row, the same arithmetic as transform()
+            m = trans.get_affine().get_matrix()
+            xpix = t * m[0, 0] + m[0, 2]
+        else:
+            xy = np.column_stack([t, np.where(np.isnan(y), 0.0, y)])
+            xpix = trans.transform(xy)[:, 0]
+        idx = _column_samples(np.floor(xpix), y)
+        if idx is None:                 # fewer samples than columns: draw them all
             return t, y
-        ends = np.r_[starts[1:], n] - 1
-        seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
-        with np.errstate(invalid='ignore'):
-            lo = np.fmin.reduceat(y, starts)
-            hi = np.fmax.reduceat(y, starts)
-        ar = np.arange(n)
-        nan = np.isnan(y)
-        i_lo = np.minimum.reduceat(np.where(y == lo[seg], ar, n), starts)
-        i_hi = np.minimum.reduceat(np.where(y == hi[seg], ar, n), starts)
-        idx = [starts, ends, i_lo, i_hi]
-        if nan.any():
-            idx.append(np.minimum.reduceat(np.where(nan, ar, n), starts))
-        idx = np.unique(np.concatenate(idx))
-        idx = idx[idx < n]
         return t[idx], y[idx]
 
     def draw(self, renderer):
@@ -264,6 +255,86 @@ class EnvelopeLine(Line2D):
             self._kept = (key, self.columns())
             self.set_data(*self._kept[1])
         super().draw(renderer)
+
+
+def _column_samples_np(col: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """Indices kept per column (numpy; see :func:`_column_samples`)."""
+    n = col.shape[0]
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    if starts.size * 4 >= n:
+        return None
+    ends = np.r_[starts[1:], n] - 1
+    seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
+    with np.errstate(invalid='ignore'):
+        lo = np.fmin.reduceat(y, starts)
+        hi = np.fmax.reduceat(y, starts)
+    ar = np.arange(n)
+    nan = np.isnan(y)
+    idx = [starts, ends, np.minimum.reduceat(np.where(y == lo[seg], ar, n), starts),
+           np.minimum.reduceat(np.where(y == hi[seg], ar, n), starts)]
+    if nan.any():
+        idx.append(np.minimum.reduceat(np.where(nan, ar, n), starts))
+    idx = np.unique(np.concatenate(idx))
+    return idx[idx < n]
+
+
+_COLUMNS = None
+
+
+def _column_samples(col: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """Indices of the samples kept for columns ``col`` (non-decreasing), in order.
+
+    Per run of equal ``col``: its first and last sample, its lowest and highest
+    (the first of equals; NaN skipped) and its first NaN; None when the columns
+    are so many that every sample is drawn anyway. One compiled pass (numpy
+    with ``FTC_ROS_NO_JIT=1``).
+    """
+    global _COLUMNS
+    if os.environ.get('FTC_ROS_NO_JIT') == '1':
+        return _column_samples_np(col, y)
+    if _COLUMNS is None:
+        from ftc_ros.core.jit import njit
+
+        @njit
+        def kernel(col, y):  # pragma: no cover - compiled
+            n = col.shape[0]
+            out = np.empty(5 * n, dtype=np.int64)
+            m = 0
+            segs = 0
+            i = 0
+            while i < n:
+                j = i
+                lo = -1
+                hi = -1
+                first_nan = -1
+                while j < n and col[j] == col[i]:
+                    v = y[j]
+                    if v != v:
+                        if first_nan < 0:
+                            first_nan = j
+                    else:
+                        if lo < 0 or v < y[lo]:
+                            lo = j
+                        if hi < 0 or v > y[hi]:
+                            hi = j
+                    j += 1
+                segs += 1
+                # in index order, each once
+                a = np.array([i, lo, hi, first_nan, j - 1])
+                a.sort()
+                last = -1
+                for q in range(5):
+                    if a[q] >= 0 and a[q] != last:
+                        out[m] = a[q]
+                        m += 1
+                        last = a[q]
+                i = j
+            return out[:m], segs
+        _COLUMNS = kernel
+    idx, segs = _COLUMNS(col, y)
+    if segs * 4 >= col.shape[0]:
+        return None
+    return idx
 
 
 def curve(ax, t, y, **kw) -> EnvelopeLine:

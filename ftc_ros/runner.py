@@ -58,7 +58,8 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
 
     Where this process may use more than one CPU (``parallel=None``: see
     :func:`ftc_ros.cpus.usable_cpus`), the baselines run in a thread beside the
-    main run (the compiled kernels release the GIL), and the figures are drawn
+    main run (the compiled kernels release the GIL; the thread then imports what
+    the bag and the report need), and the figures are drawn
     by forked processes while the bag is written. Results are the same either
     way (each run is deterministic and shares nothing with the others).
     Progress: steps of the main run, see :class:`ftc_ros.progress.Progress`.
@@ -67,11 +68,11 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
     """
     import threading
     import time
-    timings = {} if timings is None else timings
 
     from .core.blocks import report_progress
     from .cpus import usable_cpus
     from .progress import Progress
+    timings = {} if timings is None else timings
     cpus = usable_cpus()
     if parallel is None:
         parallel = cpus > 1
@@ -80,12 +81,18 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
 
     def baseline_thread() -> None:
         try:
-            base.update(run_baselines(scn))
+            if baselines:
+                base.update(run_baselines(scn))
+            # what the bag and the report need next, loaded while the main run goes on
+            # (the ROS type store alone takes ~0.9 s to import)
+            from .bag import typestore
+            from .report import ReportJob  # noqa: F401
+            typestore()
         except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
             failed.append(exc)
 
     worker = None
-    if baselines and parallel and getattr(scn, 'baselines', None):
+    if parallel:
         worker = threading.Thread(target=baseline_thread, name='baselines', daemon=True)
         worker.start()
     steps = int(round(float(scn.duration) / float(scn.dt)))
