@@ -6,6 +6,15 @@ plant/state). Lockstep: computes step k once it holds plant state k and
 reference k; a resent state k gets the same command again. Realtime: computes
 on every new plant state with reference k (the reference model runs half a
 period ahead), or the newest reference when k's is not there (zero-order hold).
+
+graph.interface ros2_control (realtime; :mod:`ftc_ros.nodes.ros2_control`):
+subscribes ``joint_states`` (sensor_msgs/JointState, mapped by name onto
+graph.joints; the system's joint interface gives the controller's state from
+them) instead of plant/state, with the step from the header stamp
+(graph.stamp_origin), and publishes its command as std_msgs/Float64MultiArray
+on ``controller/commands`` (RELIABLE, depth 1; graph.joints order), the failure
+injector's input; actuators/command and controller/status still go out for
+the bag.
 """
 from __future__ import annotations
 
@@ -17,10 +26,11 @@ from ftc_msgs.msg import ActuatorCommand, ControllerStatus, PlantState, Referenc
 from rclpy.node import Node
 
 from ..systems import system_of
-from .common import (Diagnostics, ReadyReporter, control_qos, create_timer, finite_vector,
-                     float_array, graph_parameters, reference_qos, run_node,
-                     scenario_from_parameters)
-from .driver import JUMP, READY, RESEND, StepSync
+from . import ros2_control as r2c
+from .common import (Diagnostics, ReadyReporter, check_graph_scenario, control_qos,
+                     create_timer, finite_vector, float_array, graph_parameters, reference_qos,
+                     run_node, scenario_from_parameters)
+from .driver import JUMP, READY, RESEND, WAIT, StepSync
 from .intra import create_publisher, create_subscription
 from .reference_model import realtime_window
 
@@ -51,7 +61,27 @@ class AdaptiveController(Node):
                              keep=20 + ahead)
         self.error = ''
         self.bad_inputs = 0
-        create_subscription(self, PlantState, 'plant/state', self._state, qos)
+        self.interface = self.g['graph.interface']
+        joints = check_graph_scenario(self.g, self.scn, f'<parameters of '
+                                      f'{self.get_fully_qualified_name()}>')
+        self.r2c = None
+        self.waiting = None
+        if self.interface == 'ros2_control':
+            from sensor_msgs.msg import JointState
+            from std_msgs.msg import Float64MultiArray
+            self.r2c = system.joint_interface(self.scn)
+            self.joint_map = r2c.JointMap(joints)
+            self.clock = r2c.StampClock(self.scn.dt_ns, self.g['graph.stamp_origin'])
+            self.window = ahead
+            self.ref_newest = -1            # the newest reference step received
+            self.ahead_limit = 10 * ahead + r2c.AHEAD_LIMIT
+            self.Float64MultiArray = Float64MultiArray
+            self.cmd_pub = create_publisher(self, Float64MultiArray, r2c.CONTROLLER_COMMANDS,
+                                            r2c.command_qos())
+            create_subscription(self, JointState, r2c.JOINT_STATES, self._joint_state,
+                                r2c.joint_state_sub_qos())
+        else:
+            create_subscription(self, PlantState, 'plant/state', self._state, qos)
         create_subscription(self, ReferenceState, 'reference/state', self._reference,
                             qos if not ahead else reference_qos(ahead))
         create_timer(self, 1.0, self._diagnostics)
@@ -85,8 +115,19 @@ class AdaptiveController(Node):
             self._bad('reference/state', msg.step)
             return
         verdict, got = self.sync.offer('reference', msg.step, vals, self.ctrl.k)
+        if self.r2c is not None and msg.step > self.ref_newest:
+            self.ref_newest = msg.step
         if verdict == READY:
             self._compute(got)
+        elif self.waiting is not None:
+            # ros2_control: a joint state came before any reference (the plant's first, at
+            # the start): computed now, else the plant would integrate its period with no
+            # command at all
+            k, state = self.waiting
+            self.waiting = None
+            verdict, got = self.sync.offer('state', k, state, self.ctrl.k)
+            if verdict == READY:
+                self._compute(got)
 
     def _state(self, msg: PlantState) -> None:
         if self.error or msg.status != PlantState.STATUS_RUNNING:
@@ -100,18 +141,53 @@ class AdaptiveController(Node):
         elif verdict == READY:
             self._compute(got)
 
+    def _joint_state(self, msg) -> None:
+        """ros2_control: a joint state (no step counter: the step is its stamp's)."""
+        if self.error:
+            return
+        k_now = None
+        if not self.clock.placed:       # graph.stamp_origin reference: the first state
+            k_now = r2c.reference_now(self.sync.held['reference'], self.window)
+        k = self.clock.step(r2c.stamp_ns(msg.header.stamp), k_now)
+        if k is None:
+            return
+        if k > self.ref_newest + self.ahead_limit:
+            why = r2c.stamp_problem(self.clock, k, self.ref_newest if self.ref_newest >= 0
+                                    else None, self.window)
+            if why:
+                self.bad_inputs += 1
+                self.get_logger().error(why, throttle_duration_sec=5.0)
+                return
+        verdict, got = self.sync.offer('state', k, msg, self.ctrl.k)
+        if verdict == READY:
+            self._compute(got)
+        elif verdict == WAIT:
+            self.waiting = (k, msg)     # no reference yet: computed when one comes
+
     def _compute(self, got: Dict[str, object]) -> None:
         """Step k of the role from plant state k and reference k (or the newest, realtime)."""
         msg, ref, k = got['state'], got['reference'], got['step']
-        if self.mode == 'realtime':
+        if self.r2c is not None:
+            try:
+                x, y, y_dot = self.r2c.controller_inputs(*self.joint_map.vectors(msg))
+            except r2c.JointStateError as exc:
+                self.bad_inputs += 1
+                self.get_logger().warning(f'dropped a joint state: {exc}',
+                                          throttle_duration_sec=1.0)
+                return
             self.ctrl.set_step(k)
-        x = finite_vector(msg.x, self.sizes[0])
-        y = finite_vector(msg.y, self.sizes[1])
-        y_dot = finite_vector(msg.y_dot, self.sizes[2])
-        if x is None or y is None or y_dot is None:
-            self._bad('plant/state', k)
-            return
+        else:
+            if self.mode == 'realtime':
+                self.ctrl.set_step(k)
+            x = finite_vector(msg.x, self.sizes[0])
+            y = finite_vector(msg.y, self.sizes[1])
+            y_dot = finite_vector(msg.y_dot, self.sizes[2])
+            if x is None or y is None or y_dot is None:
+                self._bad('plant/state', k)
+                return
         v, e = self.ctrl.step(x, y, y_dot, *ref)
+        if self.r2c is not None:        # the loop's message first
+            self.cmd_pub.publish(r2c.command_message(v, self.Float64MultiArray))
         cmd = ActuatorCommand()
         cmd.header = msg.header
         cmd.step = k

@@ -49,6 +49,22 @@ GRAPH_SCHEMA: Dict[str, Field] = {
                                   '(transport loss; a pure function of graph.seed and the step)'),
     'graph.seed': Field('int', required=False, default=0, min=0,
                         doc="seed of the graph's random draws (graph.state_drop)"),
+    'graph.interface': Field('str', required=False, default='ftc',
+                             choices=['ftc', 'ros2_control'],
+                             doc='messages between the nodes and the robot: ftc (ftc_msgs, with '
+                                 'step counters) or ros2_control (realtime only: joint_states '
+                                 'in, Float64MultiArray effort commands out; '
+                                 'nodes/ros2_control.py)'),
+    'graph.joints': Field('str[]', required=False, default=None,
+                          doc='ros2_control: the joint names, one per actuator in actuators.names '
+                              'order; the order of the command array (default: the '
+                              "system's joint names)"),
+    'graph.stamp_origin': Field('str', required=False, default='zero',
+                                choices=['zero', 'reference'],
+                                doc='ros2_control: joint_states stamps count from the run start '
+                                    '(zero: plant_sim, a simulator started with the run) or from '
+                                    'another clock (reference: a robot; the first one is placed '
+                                    "at the reference model's step)"),
     'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
                               min_exclusive=True, doc='realtime: command age that trips (s)'),
     'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],
@@ -156,7 +172,54 @@ def check_graph_values(values: Dict[str, object], where: str) -> Dict[str, objec
     if g['graph.state_drop'] > 0.0 and g['graph.mode'] != 'realtime':
         raise ParamsError(where, 'graph.state_drop', '0 in lockstep (a dropped state would '
                           'stall the lockstep chain; realtime only)', g['graph.state_drop'])
+    if g['graph.interface'] != 'ftc':
+        if g['graph.mode'] != 'realtime':
+            raise ParamsError(where, 'graph.interface', 'ftc in lockstep (allowed: ftc, '
+                              'ros2_control; ros2_control messages carry no step counter, so '
+                              'it needs graph.mode realtime: --mode realtime)',
+                              g['graph.interface'])
+    else:
+        for key in ('graph.joints', 'graph.stamp_origin'):
+            if values.get(key) is not None and g[key] != GRAPH_SCHEMA[key].default:
+                raise ParamsError(where, key, 'no value with graph.interface ftc (a '
+                                  'graph.interface=ros2_control setting)', g[key])
+    joints = g['graph.joints']
+    if joints is not None:
+        for name in joints:
+            if not name or name != name.strip():
+                raise ParamsError(where, 'graph.joints', 'non-empty joint names without '
+                                  'leading or trailing blanks', joints)
+        dup = sorted({n for n in joints if joints.count(n) > 1})
+        if dup:
+            raise ParamsError(where, 'graph.joints', f'each joint once ({dup[0]!r} is there '
+                              f'{joints.count(dup[0])} times)', joints)
     return g
+
+
+def check_graph_scenario(g: Dict[str, object], scn, where: str) -> Optional[List[str]]:
+    """The graph rules that need the scenario; returns graph.joints resolved (or None: ftc).
+
+    graph.interface ros2_control needs a system with a joint interface
+    (``System.joint_interface``) and graph.joints one name per actuator.
+    """
+    if g.get('graph.interface', 'ftc') == 'ftc':
+        return None
+    from ..systems import names, system_named, system_of
+    system = system_of(scn)
+    if getattr(system, 'joint_interface', None) is None:
+        able = [n for n in names() if getattr(system_named(n), 'joint_interface', None)]
+        raise ParamsError(where, 'graph.interface', f'ftc for system {system.name} (allowed: '
+                          f'ftc; ros2_control is offered by systems with joints: '
+                          f'{", ".join(able) or "none"})', g['graph.interface'])
+    joints = g.get('graph.joints')
+    n = len(scn.actuator_names)
+    if joints is None:
+        return list(system.joint_interface(scn).joint_names)
+    if len(joints) != n:
+        raise ParamsError(where, 'graph.joints', f'{n} joint names, one per actuator in the '
+                          f'order of actuators.names ({", ".join(scn.actuator_names)})',
+                          list(joints))
+    return list(joints)
 
 
 def finite_vector(values, size: int) -> Optional[np.ndarray]:
@@ -269,6 +332,9 @@ class ReadyReporter:
         self.needs = READY_NEEDS.get(key, {'pub': {}, 'sub': {}})
         if getattr(node, 'mode', 'lockstep') == 'realtime':
             self.needs = READY_NEEDS_REALTIME.get(key, self.needs)
+        if getattr(node, 'interface', 'ftc') == 'ros2_control':
+            from .ros2_control import READY_NEEDS as ROS2_CONTROL_NEEDS
+            self.needs = ROS2_CONTROL_NEEDS.get(key, self.needs)
         self.pub = node.create_publisher(String, '/ftc/ready', latched_qos())
         self.done = False
         self.timer = create_timer(node, 0.05, self._poll)

@@ -8,6 +8,15 @@ unknown actuator or mode, a non-finite value, a loss-of-effectiveness factor
 outside (0, 1), or a failure set the controller cannot face (the system's
 pattern checker: its paper's assumptions) is refused unless ``force``:
 nothing changes and no event is recorded.
+
+graph.interface ros2_control (realtime; :mod:`ftc_ros.nodes.ros2_control`): the
+commands come as std_msgs/Float64MultiArray on ``controller/commands`` and the
+applied inputs go out as the same type on ``effort_controller/commands`` (a
+forward command controller's input; RELIABLE, depth 1), both in graph.joints
+order. Those carry no step: the layer's step (the schedule's clock) is that of
+the newest ``joint_states`` stamp (graph.stamp_origin, as the controller's), so
+failures happen at the plant's time, which may lag the wall clock. The
+watchdog works as in the ftc interface.
 """
 from __future__ import annotations
 
@@ -23,9 +32,10 @@ from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE
                               SOURCE_NAMES,
                               SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
 from ..systems import system_of
-from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
-                     float_array, graph_parameters, latched_qos, run_node,
-                     scenario_from_parameters, stamp_from_ns, wall)
+from . import ros2_control as r2c
+from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
+                     events_qos, finite_vector, float_array, graph_parameters, latched_qos,
+                     run_node, scenario_from_parameters, stamp_from_ns, wall)
 from .driver import JUMP, READY, RESEND, StepSync
 from .intra import create_publisher, create_subscription
 
@@ -47,12 +57,32 @@ class FailureInjector(Node):
         self.N = self.layer.N
         self.dt_ns = self.scn.dt_ns
         qos = control_qos(self.mode)
-        self.pub = create_publisher(self, ActuatorCommand, 'actuators/applied', qos)
+        self.interface = self.g['graph.interface']
+        check_graph_scenario(self.g, self.scn, f'<parameters of '
+                             f'{self.get_fully_qualified_name()}>')
+        self.r2c = self.interface == 'ros2_control'
+        if self.r2c:
+            from std_msgs.msg import Float64MultiArray
+            self.Float64MultiArray = Float64MultiArray
+            self.pub = create_publisher(self, Float64MultiArray, r2c.COMMANDS, r2c.command_qos())
+        else:
+            self.pub = create_publisher(self, ActuatorCommand, 'actuators/applied', qos)
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
-        self.sub = create_subscription(self, ActuatorCommand, 'actuators/command',
-                                       self._command, qos)
+        self.t_start = wall()
+        if self.r2c:
+            from sensor_msgs.msg import JointState
+            self.sub = create_subscription(self, Float64MultiArray, r2c.CONTROLLER_COMMANDS,
+                                           self._command_array, r2c.command_qos())
+            # the plant's time, for the schedule (the commands carry no step)
+            self.clock = r2c.StampClock(self.dt_ns, self.g['graph.stamp_origin'])
+            self.k_state = 0
+            create_subscription(self, JointState, r2c.JOINT_STATES, self._joint_state,
+                                r2c.joint_state_sub_qos())
+        else:
+            self.sub = create_subscription(self, ActuatorCommand, 'actuators/command',
+                                           self._command, qos)
         self.create_service(InjectFailure, '~/inject', self._inject)
         self.create_service(ClearFailures, '~/clear', self._clear)
         self.create_service(ListActuators, '~/list', self._list)
@@ -72,6 +102,7 @@ class FailureInjector(Node):
             self.gate.start_now()
 
     def _start(self) -> None:
+        self.t_start = wall()
         create_timer(self, 1.0, self._diagnostics)
         if self.mode == 'realtime':
             create_timer(self, self.scn.dt, self._watchdog)
@@ -114,6 +145,38 @@ class FailureInjector(Node):
         if fired:
             for code in fired:
                 self._publish_event(code, msg.step)
+            self._publish_failure_state()
+
+    def _joint_state(self, msg) -> None:
+        """ros2_control: the newest joint state's step is the layer's time."""
+        k_now = None if self.clock.placed else int((wall() - self.t_start) / self.scn.dt)
+        k = self.clock.step(r2c.stamp_ns(msg.header.stamp), k_now)
+        if k is not None and k > self.k_state:
+            self.k_state = k
+
+    def _command_array(self, msg) -> None:
+        """ros2_control: a command without a step; its step is the newest joint state's."""
+        if self.error:
+            return
+        v = finite_vector(msg.data, self.N)
+        if v is None:
+            self.bad_inputs += 1
+            self.get_logger().warning(f'dropped {r2c.CONTROLLER_COMMANDS} with a wrong length or '
+                                      f'a non-finite entry (expected {self.N} values in the '
+                                      f'order of graph.joints)', throttle_duration_sec=1.0)
+            return
+        self.last_cmd_wall = wall()
+        if self.watchdog_on:
+            self.watchdog_on = False
+            self._watchdog_event(False)
+        self.layer.k = max(self.layer.k, self.k_state)
+        k = self.layer.k
+        u = self.layer.step(v)
+        self.pub.publish(r2c.command_message(u, self.Float64MultiArray))
+        fired = self.layer.fired_events()
+        if fired:
+            for code in fired:
+                self._publish_event(code, k)
             self._publish_failure_state()
 
     def _publish_applied(self, cmd: ActuatorCommand, u: np.ndarray) -> None:
@@ -274,6 +337,9 @@ class FailureInjector(Node):
                             self.layer.upper)
             else:
                 u = self.layer.last_u.copy()
+            if self.r2c:
+                self.pub.publish(r2c.command_message(u, self.Float64MultiArray))
+                return
             out = ActuatorCommand()
             out.header.stamp = stamp_from_ns(self.layer.k * self.dt_ns)
             out.step = self.layer.k

@@ -5,6 +5,14 @@ integrates one period with it (resending state k after graph.resend_timeout).
 Realtime: a wall-clock timer at dt integrates with the latest applied input
 (zero-order hold); a watchdog holds the input (or goes to a safe value) when
 the latest applied input is older than watchdog.timeout.
+
+graph.interface ros2_control (realtime; :mod:`ftc_ros.nodes.ros2_control`): the
+plant is a robot as ros2_control presents one: it publishes ``joint_states``
+(sensor_msgs/JointState, graph.joints, effort = the input of the last period)
+and the object's ``object/pose`` and ``object/twist``, and takes the efforts as
+std_msgs/Float64MultiArray on ``effort_controller/commands`` (graph.joints order).
+For the bag it still publishes ``plant/state``, and ``actuators/applied``: the
+input it integrated over each step.
 """
 from __future__ import annotations
 
@@ -16,14 +24,16 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
 
 from ..core.rng import Bernoulli
 from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
 from ..systems import system_of
-from .common import (Diagnostics, StartGate, control_qos, create_timer, events_qos, finite_vector,
-                     float_array, graph_parameters, run_node, scenario_from_parameters,
-                     stamp_from_ns, wall)
+from . import ros2_control as r2c
+from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
+                     events_qos, finite_vector, float_array, graph_parameters, run_node,
+                     scenario_from_parameters, stamp_from_ns, wall)
 from .driver import READY, StepSync
 from .intra import create_publisher, create_subscription
 
@@ -33,6 +43,39 @@ def message_class(msgtype: str):
     import importlib
     pkg, _, name = msgtype.split('/')
     return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+class R2CPlant:
+    """The plant's ros2_control side: joint_states out, the applied inputs for the bag."""
+
+    def __init__(self, node: 'PlantSim', joints):
+        from sensor_msgs.msg import JointState
+        self.node = node
+        self.iface = node.system.joint_interface(node.scn)
+        self.joints = list(joints)
+        self.JointState = JointState
+        self.js_pub = create_publisher(node, JointState, r2c.JOINT_STATES, r2c.joint_state_qos())
+        # the input integrated over each step, for the bag and the report (the command
+        # topic has no step counter)
+        self.applied_pub = create_publisher(node, ActuatorCommand, 'actuators/applied',
+                                            control_qos(node.mode))
+        self.effort = np.zeros(node.N)
+
+    def publish_joints(self, stamp) -> None:
+        """joint_states of the current step (effort: the input of the period before)."""
+        q, dq = self.iface.plant_joints(self.node.plant)
+        self.js_pub.publish(r2c.joint_state_message(self.joints, q, dq, self.effort, stamp,
+                                                    self.JointState))
+
+    def applied(self, k: int, u: np.ndarray) -> None:
+        """The plant integrates step k with u: record it on actuators/applied."""
+        out = ActuatorCommand()
+        out.header.stamp = stamp_from_ns(k * self.node.dt_ns)
+        out.step = k
+        out.names = self.node.names
+        out.effort = float_array(u)
+        self.applied_pub.publish(out)
+        self.effort = u
 
 
 class PlantSim(Node):
@@ -51,15 +94,29 @@ class PlantSim(Node):
         self.dt_ns = self.scn.dt_ns
         self.K = steps_for(self.scn.duration, self.dt_ns)
         qos = control_qos(self.mode)
+        self.interface = self.g['graph.interface']
+        joints = check_graph_scenario(self.g, self.scn, f'<parameters of '
+                                      f'{self.get_fully_qualified_name()}>')
         self.pub = create_publisher(self, PlantState, 'plant/state', qos)
         self.clock_pub = create_publisher(self, Clock, '/clock', 10)
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.diag = Diagnostics(self)
+        viewer_topics = list(self.system.viewer_topics(self.scn))
+        self.r2c = None
+        if self.interface == 'ros2_control':
+            self.r2c = R2CPlant(self, joints)
+            # joint_states is the robot's own topic now (with efforts, graph.joints names)
+            viewer_topics = [vt for vt in viewer_topics if vt.topic != r2c.JOINT_STATES] + \
+                list(self.r2c.iface.topics)
         # the system's extra topics for viewers (RViz, Foxglove), e.g. joint states
         self.viewers = [(create_publisher(self, message_class(vt.msgtype), vt.topic, 10), vt.build)
-                        for vt in self.system.viewer_topics(self.scn)]
-        self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied',
-                                       self._applied, qos)
+                        for vt in viewer_topics]
+        if self.r2c is None:
+            self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied',
+                                           self._applied, qos)
+        else:
+            self.sub = create_subscription(self, Float64MultiArray, r2c.COMMANDS,
+                                           self._commands, r2c.command_qos())
         self.finished = False
         self.status = PlantState.STATUS_RUNNING
         self.status_text = ''
@@ -105,6 +162,8 @@ class PlantSim(Node):
                 self.drop.happens(k):
             self.dropped += 1           # graph.state_drop: lost in transport, for everyone
         else:
+            if self.r2c is not None:    # the loop's state message first
+                self.r2c.publish_joints(msg.header.stamp)
             self.pub.publish(msg)
         self.last_pub_wall = wall()
         self.pub_wall[k] = self.last_pub_wall
@@ -199,6 +258,29 @@ class PlantSim(Node):
             self.watchdog_on = False
             self._watchdog_event(False)
 
+    def _commands(self, msg) -> None:
+        """ros2_control: effort commands (Float64MultiArray, graph.joints order); no step."""
+        if self.finished or not self.gate.started:
+            return
+        u = finite_vector(msg.data, self.N)
+        if u is None:
+            self.bad_inputs += 1
+            self.get_logger().warning(f'dropped {r2c.COMMANDS} with a wrong length or a '
+                                      f'non-finite entry (expected {self.N} values in the '
+                                      f'order of graph.joints)', throttle_duration_sec=1.0)
+            return
+        now = wall()
+        self.u = u
+        self.u_wall = now
+        # no step in the message: it answers the newest state published
+        k = self.plant.k
+        if k in self.pub_wall:
+            self.latency.append(now - self.pub_wall[k])
+            self.applied_for = max(self.applied_for or 0, k)
+        if self.watchdog_on:
+            self.watchdog_on = False
+            self._watchdog_event(False)
+
     # -- realtime ---------------------------------------------------------------------------
     def _watchdog_event(self, on: bool) -> None:
         t = self.plant.k * self.dt_ns / 1e9
@@ -240,6 +322,8 @@ class PlantSim(Node):
                 self._watchdog_event(True)
             if self.watchdog_on and self.g['watchdog.action'] == 'safe':
                 u = np.full(self.N, self.g['watchdog.safe_value'])
+        if self.r2c is not None:
+            self.r2c.applied(k, u)
         self._advance(u)
 
     def on_shutdown(self) -> None:

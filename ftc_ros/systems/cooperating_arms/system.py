@@ -80,5 +80,14 @@ class CooperatingArmsSystem(System):
         return (ViewerTopic('joint_states', 'sensor_msgs/msg/JointState', joint_state),
                 ViewerTopic('object/pose', 'geometry_msgs/msg/PoseStamped', object_pose))
 
+    def joint_interface(self, scn):
+        """The arms as a joint-level robot, for ``graph.interface: ros2_control``.
+
+        Joint names (actuator order), the plant's joint states, and the controller's
+        object state from joint states through the grasp (:mod:`.joints`).
+        """
+        from .joints import ArmsJoints
+        return ArmsJoints(scn)
+
 
 SYSTEM = CooperatingArmsSystem()
