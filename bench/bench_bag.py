@@ -37,8 +37,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -214,6 +216,28 @@ def bench_decode(n_steps: int = 20_000) -> None:
           f'{1e6 * t_rosbags / n:.1f} us/msg ({t_rosbags:.2f} s); column reader '
           f'(scan + numpy) {1e6 * t_cols / m:.2f} us/msg ({t_cols:.2f} s), '
           f'{t_rosbags / t_cols:.0f} x faster; read_result (all of it) {t_result:.2f} s')
+
+
+def bench_bulk(n_steps: int = 400_000) -> None:
+    """1c: write_result at the paper's size (400 000 steps, 2 million messages), best of 3."""
+    res = _synthetic_result(n_steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag.write_result(_synthetic_result(1000), Path(tmp) / 'warm')    # compile, caches
+        for comp, threads in ((None, 0), ('zstd', 0), ('zstd', None)):
+            best = math.inf
+            for i in range(3):
+                path = Path(tmp) / f'{comp}{threads}_{i}'
+                t0 = time.perf_counter()
+                bag.write_result(res, path, compression=comp, compress_threads=threads)
+                best = min(best, time.perf_counter() - t0)
+                n_all = bag.read_info(path)['message_count']
+                size = sum(f.stat().st_size for f in path.iterdir())
+                shutil.rmtree(path)
+            how = 'uncompressed' if comp is None else (
+                'zstd inline' if threads == 0 else 'zstd, compression threads (default)')
+            print(f'1c. write_result, {n_steps} steps, {how}: {n_all:,} messages in {best:.2f} s '
+                  f'= {n_all / best / 1e6:.1f} million msg/s ({size / 2**20:.0f} MiB; floor 5 '
+                  f'million msg/s)')
 
 
 def _synthetic_result(k_steps: int):
@@ -420,6 +444,7 @@ def main() -> None:
           f'load {os.getloadavg()[0]:.1f}')
     bench_writer()
     bench_decode()
+    bench_bulk()
     if args.offline:
         return
     with tempfile.TemporaryDirectory(prefix='bench_bag_') as tmp:

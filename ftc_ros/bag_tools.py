@@ -8,7 +8,9 @@ Commands (dispatched by :mod:`ftc_ros.cli`):
   the bag holds (no decode and re-encode), in log-time order, each at
   ``wall start + (log time - start) / R``, with the QoS the bag recorded as
   offered (see :func:`replay_qos`). ``--clock`` publishes ``/clock`` (the bag
-  time of the moment) at 100 Hz of wall time.
+  time of the moment) at 100 Hz of wall time. ``--foxglove [HOST:]PORT`` also
+  serves the played topics live over the Foxglove WebSocket protocol
+  (:mod:`ftc_ros.foxglove`, :meth:`Player.attach_live`).
 * ``ftc-ros bag repair BAG``: :func:`cmd_repair`, :func:`ftc_ros.bag.repair.repair_bag`.
 * ``ftc-ros bag check-controller BAG [--set KEY=VALUE ...]``:
   :func:`cmd_check_controller`, :func:`check_controller`: feeds the bag's recorded
@@ -298,7 +300,32 @@ class Player:
         n = max(0, len(playback) - self.first)
         self.lateness = np.full(n, np.nan)      # first pass: publish time - scheduled time (ns)
         self.wall_s = 0.0
+        #: topic index -> the live view's forwarder (attach_live)
+        self.forward: dict[int, Any] = {}
+        self.live: Any = None
         self.thread = threading.Thread(target=self._run, name='bag_player', daemon=True)
+
+    def played_types(self) -> dict[str, str]:
+        """Topic -> type of every topic this player publishes."""
+        return {self.pb.topic_names[i]: self.pb.types[i] for i in self.pubs}
+
+    def attach_live(self, live: Any) -> None:
+        """Also hand every played message to a :class:`ftc_ros.foxglove.LiveView` (before start).
+
+        Each played topic gets a channel (latched when the bag recorded it transient
+        local); topics whose type the live view has no definition of are left out.
+        """
+        from rclpy.qos import DurabilityPolicy
+        self.live = live
+        for i, pub in self.pubs.items():
+            fwd = live.add_topic(self.pb.topic_names[i], self.pb.types[i],
+                                 latched=pub.qos_profile.durability ==
+                                 DurabilityPolicy.TRANSIENT_LOCAL)
+            if fwd is None:
+                self.log.warning(f'foxglove: not serving {self.pb.topic_names[i]}: no '
+                                 f'definition of {self.pb.types[i]} here')
+            else:
+                self.forward[i] = fwd
 
     # -- control --------------------------------------------------------------------------
     def start(self) -> None:
@@ -372,6 +399,7 @@ class Player:
         wall0 = time.monotonic_ns()
         next_clock = wall0 if clock_ns else None
         lateness = self.lateness
+        forward = self.forward
         for j, i in enumerate(range(self.first, len(pb))):
             target = wall0 + int((int(times[i]) - t0) / rate)
             while True:
@@ -389,10 +417,14 @@ class Player:
             if k in skip:
                 continue
             t_pub = time.monotonic_ns()
-            pubs[k].publish(pb.data(i))
+            data = pb.data(i)
+            pubs[k].publish(data)
             self.published += 1
             if first_pass:
                 lateness[j] = t_pub - target
+            fwd = forward.get(k)
+            if fwd is not None:
+                fwd(data)
         if self.clock_pub is not None and len(pb):
             self._publish_clock(int(times[-1]))
 
@@ -468,6 +500,9 @@ def _err(cmd: str, exc: Exception) -> int:
 
 def cmd_replay(args: Any) -> int:
     """``ftc-ros replay``: play a bag on the ROS graph (in this process)."""
+    from .cli import check_foxglove_args
+    if (bad := check_foxglove_args(args, 'replay')) is not None:
+        return bad
     opts = PlayOptions(rate=float(args.rate), loop=bool(args.loop), topics=args.topics or None,
                        start_offset=float(args.start_offset), clock=bool(args.clock),
                        wait_for_subscribers=int(getattr(args, 'wait_for_subscribers', 0) or 0))
@@ -492,24 +527,45 @@ def cmd_replay(args: Any) -> int:
             return _err('replay', exc)
         ex = SingleThreadedExecutor()
         ex.add_node(node)
+        if getattr(args, 'foxglove', None) is not None:
+            from .foxglove import AddressError, serve
+            rate = getattr(args, 'foxglove_rate', None)
+            try:
+                live = serve(args.foxglove, 50.0 if rate is None else float(rate),
+                             bool(getattr(args, 'foxglove_allow_remote', False)),
+                             name='ftc_ros replay', topics=player.played_types())
+            except AddressError as exc:
+                return _err('replay', AddressError(f'--foxglove {args.foxglove}: {exc}'))
+            player.attach_live(live)
+            print(live.serving_line(), flush=True)
         print(f'replaying {len(pb) - player.first} messages of {pb.path} ({len(player.pubs)} '
               f'topics, '
               f'{(pb.end_ns - player.t_start) / 1e9:.3g} s of bag time) at rate {opts.rate:g}'
               f'{", looping" if opts.loop else ""}', flush=True)
+        from .progress import Progress
+        total = max(1, len(pb) - player.first)
         player.start()
         try:
-            while rclpy.ok() and not player.done.is_set():
-                ex.spin_once(timeout_sec=0.05)
+            with Progress(total=total, dt=None, unit='msg', desc='replay') as bar:
+                while rclpy.ok() and not player.done.is_set():
+                    ex.spin_once(timeout_sec=0.05)
+                    bar.update(player.published % total if opts.loop else player.published)
+                if not opts.loop:
+                    bar.update(player.published)
         except (KeyboardInterrupt, ExternalShutdownException):
             code = 130
         player.stop()
         st = player.stats()
         print(stats_text(st))
+        if player.live is not None:
+            print(player.live.summary())
         if st['error']:
             code = EXIT_FAILED
     finally:
         if player is not None:
             player.stop()
+            if player.live is not None:
+                player.live.stop()
         node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
@@ -664,8 +720,13 @@ def write_bag_report(path: str | Path, out: str | Path | None = None, csv: bool 
     if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise FileExistsError(f'{out_dir} exists already and is not empty; pass --out NEW_DIR '
                               f'(nothing was overwritten)')
-    res, rec = load_run(p, scenario)
-    metrics = write_report(res, out_dir)
+    from .bag.scan import scan_progress
+    from .cpus import usable_cpus
+    from .progress import Progress
+    with Progress(total=sum(f.stat().st_size for f in bag_files(p)), dt=None, unit='B',
+                  desc='reading bag') as bar, scan_progress(lambda done, _n: bar.update(done)):
+        res, rec = load_run(p, scenario)
+    metrics = write_report(res, out_dir, processes=min(2, usable_cpus()))
     if rec:
         metrics['recording'] = rec
         with open(out_dir / 'metrics.json', 'w', encoding='utf-8') as fh:

@@ -2,13 +2,14 @@
 
     ftc-ros run SCENARIO.yaml [--mode offline|lockstep|realtime] [--duration S] [--out DIR]
                               [--set KEY=VALUE ...] [--force] [--no-baselines] [--compose]
+                              [--foxglove [HOST:]PORT [--foxglove-rate HZ]]
     ftc-ros check SCENARIO.yaml [--set KEY=VALUE ...]
     ftc-ros inject --actuator NAME --mode stuck|lock|float|hardover|loe [--value V] [--at T]
                    [--duration S] [--force]
     ftc-ros clear [--actuator NAME]
     ftc-ros actuators
     ftc-ros replay BAG [--rate R] [--loop] [--topics T ...] [--start-offset S] [--clock]
-                       [--wait-for-subscribers N]
+                       [--wait-for-subscribers N] [--foxglove [HOST:]PORT [--foxglove-rate HZ]]
     ftc-ros report BAG [--out DIR] [--csv] [--scenario FILE]
     ftc-ros bag repair BAG
     ftc-ros bag check-controller BAG [--set KEY=VALUE ...] [--scenario FILE] [--controller KIND]
@@ -34,6 +35,8 @@ EXIT_USAGE = 2
 
 def strip_ros_args(argv: List[str]) -> List[str]:
     """Remove ``--ros-args ... [--]`` sections (rclpy.utilities.remove_ros_args when present)."""
+    if '--ros-args' not in argv:
+        return list(argv)       # (no rclpy import: an offline run never needs it)
     try:
         from rclpy.utilities import remove_ros_args
         return list(remove_ros_args(argv))
@@ -75,12 +78,26 @@ def cmd_check(args) -> int:
     return EXIT_OK if rep.ok else EXIT_FAILED
 
 
+def _write_timings(timings: dict) -> None:
+    """Write an offline run's phase times to ``FTC_ROS_TIMINGS_FILE`` (for the bench)."""
+    import os
+    path = os.environ.get('FTC_ROS_TIMINGS_FILE')
+    if path:
+        import json
+        import time
+        timings['process'] = time.process_time()
+        with open(path, 'w', encoding='utf-8') as fh:
+            json.dump(timings, fh)
+
+
 def cmd_run(args) -> int:
     """Run a scenario offline, or through the node graph (lockstep / realtime)."""
     if args.compose and args.mode == 'offline':
         print('ftc-ros run: --compose: expected --mode lockstep or realtime (offline runs no '
               'nodes)', file=sys.stderr)
         return EXIT_USAGE
+    if (bad := check_foxglove_args(args, 'run')) is not None:
+        return bad
     sets, graph_sets = _split_graph_sets(args.set)
     graph_params = None
     if graph_sets:
@@ -96,6 +113,9 @@ def cmd_run(args) -> int:
             print(f'ftc-ros run: {exc}', file=sys.stderr)
             return EXIT_USAGE
     scn = _load(args.scenario, sets)
+    if graph_params:        # the graph rules that need the scenario (graph.interface, joints)
+        from .nodes.common import check_graph_scenario
+        check_graph_scenario(graph_params, scn, '--set')
     from .systems import system_of
     rep = system_of(scn).check(scn)
     if not rep.ok:
@@ -110,16 +130,75 @@ def cmd_run(args) -> int:
     out = prepare_out(args.out, scn.name)
     if args.mode == 'offline':
         from .runner import run_offline_to
-        metrics = run_offline_to(scn, out, baselines=not args.no_baselines)
+        timings: dict = {}
+        metrics = run_offline_to(scn, out, baselines=not args.no_baselines, timings=timings)
+        _write_timings(timings)
     else:
         from .launch import run_graph
         metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
                             inject=args.inject_at, baselines=not args.no_baselines,
-                            compose=args.compose, graph_params=graph_params)
+                            compose=args.compose, graph_params=graph_params,
+                            **foxglove_kwargs(args))
     from .report import summary_text
     print(summary_text(metrics))
     print(f'bag:    {out / "bag"}\nreport: {out / "report"}')
     return EXIT_OK if metrics.get('status') == 'ok' else EXIT_FAILED
+
+
+#: --foxglove without a value (ftc_ros.foxglove.DEFAULT_ADDRESS; not imported here: start-up)
+FOXGLOVE_DEFAULT = '127.0.0.1:8765'
+
+
+def add_foxglove_args(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--foxglove [HOST:]PORT``, ``--foxglove-rate HZ``, ``--foxglove-allow-remote``."""
+    parser.add_argument('--foxglove', nargs='?', const=FOXGLOVE_DEFAULT, metavar='[HOST:]PORT',
+                        help=f'serve {what} live over the Foxglove WebSocket protocol (default '
+                             f'{FOXGLOVE_DEFAULT}; port 0: a free one, printed; loopback '
+                             f'unless --foxglove-allow-remote)')
+    parser.add_argument('--foxglove-rate', type=float, metavar='HZ',
+                        help='live view: at most HZ messages a second per topic (default 50; '
+                             '0: no cap; failures and latched topics always)')
+    parser.add_argument('--foxglove-allow-remote', action='store_true',
+                        help='live view: allow a --foxglove host that is not a loopback '
+                             'address')
+
+
+def check_foxglove_args(args, cmd: str) -> Optional[int]:
+    """EXIT_USAGE (message printed) for --foxglove options that cannot be served, else None."""
+    fox = getattr(args, 'foxglove', None)
+    if fox is None:
+        for opt in ('foxglove_rate', 'foxglove_allow_remote'):
+            if getattr(args, opt, None) not in (None, False):
+                print(f'ftc-ros {cmd}: --{opt.replace("_", "-")}: needs --foxglove',
+                      file=sys.stderr)
+                return EXIT_USAGE
+        return None
+    if cmd == 'run' and args.mode == 'offline':
+        print('ftc-ros run: --foxglove: an offline run has no live stream (it runs no nodes '
+              'and takes a second or two); use --mode lockstep or --mode realtime, or replay '
+              'its bag: ftc-ros replay OUT/bag --foxglove', file=sys.stderr)
+        return EXIT_USAGE
+    from .foxglove import AddressError, check_address
+    try:
+        check_address(fox, args.foxglove_allow_remote)
+    except AddressError as exc:
+        print(f'ftc-ros {cmd}: --foxglove {fox}: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    rate = args.foxglove_rate
+    if rate is not None and not rate >= 0.0:
+        print(f'ftc-ros {cmd}: --foxglove-rate: expected messages per second >= 0 (0: no '
+              f'cap), found {rate!r}', file=sys.stderr)
+        return EXIT_USAGE
+    return None
+
+
+def foxglove_kwargs(args) -> dict:
+    """run_graph's / the player's live-view keyword arguments from the options."""
+    if getattr(args, 'foxglove', None) is None:
+        return {}
+    return {'foxglove': args.foxglove,
+            'foxglove_rate': 50.0 if args.foxglove_rate is None else float(args.foxglove_rate),
+            'foxglove_allow_remote': bool(args.foxglove_allow_remote)}
 
 
 def cmd_report(args) -> int:
@@ -195,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--compose', action='store_true',
                    help='graph modes: the five nodes in one process (graph_container), '
                         'messages between them in-process')
+    add_foxglove_args(r, "the run's topics (graph modes; served by the recorder)")
     r.set_defaults(func=cmd_run)
 
     c = sub.add_parser('check', help="validate a scenario and the papers' assumptions")
@@ -234,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument('--wait-for-subscribers', type=int, default=0, metavar='N',
                     help='start once every played contract topic has N subscribers (at most '
                          '30 s)')
+    add_foxglove_args(rp, 'the played topics')
     rp.set_defaults(func=_bag_cmd('replay'))
 
     rep = sub.add_parser('report', help='figures and metrics from a bag')

@@ -117,6 +117,11 @@ class Graph:
         recorder = ['-p', f'bag.path:={bag_path}', '-p',
                     f'bag.stamp_time:={"true" if mode == "lockstep" else "false"}',
                     '-p', f'bag.scenario_file:={params_file}']
+        if (graph_params or {}).get('graph.interface') == 'ros2_control':
+            # joint_states and the effort commands too (nodes/ros2_control.py)
+            from .nodes.ros2_control import recorded_topics
+            recorder += ['-p', 'bag.topics:=[' + ', '.join(f'"{t}"' for t in recorded_topics())
+                         + ']']
         if compose:
             # the five nodes in one process, the recorder last (it drains and closes the bag
             # after the others have stopped); between them messages go in-process
@@ -284,12 +289,17 @@ def graph_overrides(sets: Sequence[str], mode: str) -> Dict[str, object]:
 def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] = None,
               inject: Optional[Sequence[float]] = None, baselines: bool = True,
               wall_limit: Optional[float] = None, priority: Optional[str] = None,
-              compose: bool = False, graph_params: Optional[Dict[str, object]] = None) -> dict:
+              compose: bool = False, graph_params: Optional[Dict[str, object]] = None,
+              foxglove: Optional[str] = None, foxglove_rate: float = 50.0,
+              foxglove_allow_remote: bool = False) -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report.
 
     ``compose``: the five nodes in one process (``graph_container``), messages
     between them in-process. ``graph_params``: graph.* / watchdog.* values for
-    every node (checked by :func:`graph_overrides` first).
+    every node (checked by :func:`graph_overrides` first). ``foxglove``:
+    ``[HOST:]PORT`` of the live view the recorder serves (:mod:`ftc_ros.foxglove`;
+    its address is written to out/foxglove.json), at most ``foxglove_rate``
+    messages a second per topic.
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -307,6 +317,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         raise GraphError(f'priority: expected one of {", ".join(PRIORITIES)} or empty, '
                          f'found {priority!r}')
     prio_done: Dict[str, str] = {}
+    live_info: Dict[str, object] = {}
     inject = list(inject or [])
     keep, moved = _moved_failures(scn, inject)
     params = _schedule_params(scn, keep)
@@ -315,6 +326,10 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
     timing_file = out / 'timing.json'
     extra = {'plant_sim': ['-p', f'graph.timing_file:={timing_file}']}
+    if foxglove:        # the live view: served by the recorder (ftc_ros.foxglove)
+        from .foxglove import INFO_FILE, node_args
+        extra['bag_recorder'] = node_args(foxglove, foxglove_rate, foxglove_allow_remote,
+                                          out.resolve() / INFO_FILE)
     t_wall0 = time.monotonic()
     # Compile every kernel here, once, into numba's on-disk cache: the nodes then load it
     # in about a second each. Left to them, five processes on a cold cache compile the
@@ -323,6 +338,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     system_of(scn).warm_up(scn)
     gp = graph_overrides([f'{k}={_override_text(v)}' for k, v in (graph_params or {}).items()],
                          mode)
+    from .nodes.common import check_graph_scenario      # e.g. graph.interface for this system
+    check_graph_scenario({**gp, 'graph.mode': mode}, scn, '--set')
     graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra, compose=compose,
                   graph_params=gp)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -378,6 +395,9 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 waiting = sorted(set(NODES) - state['ready'])
                 raise GraphError(f'nodes not matched after {STARTUP_TIMEOUT_S:.0f} s; not ready: '
                                  f'{", ".join(waiting)}; ready: {sorted(state["ready"])}')
+        if foxglove and (out / 'foxglove.json').exists():     # the recorder wrote it
+            live_info = json.loads((out / 'foxglove.json').read_text())
+            print(f'foxglove: serving on {live_info["url"]} (bag_recorder)', flush=True)
         if priority:
             prio_done = graph.raise_priority(priority)
         t_matched = time.monotonic()
@@ -472,6 +492,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 'injected_by_service': injected}
     if priority:
         run_info['priority'] = {'how': priority, 'nodes': prio_done}
+    if foxglove:
+        run_info['foxglove'] = live_info
     (out / 'run.json').write_text(json.dumps(run_info, indent=2))
     metrics['run'] = run_info
     return metrics

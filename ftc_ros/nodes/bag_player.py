@@ -9,6 +9,9 @@ contract topics have this many subscribers each, at most
 JSON at the end). The serialized messages are published as recorded, with
 the QoS the bag recorded as offered (:func:`ftc_ros.bag_tools.replay_qos`).
 The node exits when the bag is played (not with ``bag.loop``); SIGINT stops it.
+With ``foxglove.address`` (``[HOST:]PORT``, '' = off; ``foxglove.rate``,
+``foxglove.allow_remote``, ``foxglove.info_file``: :func:`ftc_ros.foxglove.schema`)
+the played messages are also served live over the Foxglove WebSocket protocol.
 """
 from __future__ import annotations
 
@@ -18,6 +21,8 @@ from rclpy.node import Node
 
 from ..bag import BagError
 from ..bag_tools import Playback, Player, PlayOptions, stats_text
+from ..foxglove import from_params as foxglove_from_params
+from ..foxglove import schema as foxglove_schema
 from ..params import Field, ParamsError, validate
 from .common import create_timer, declare_schema, run_node
 
@@ -41,6 +46,7 @@ PLAYER_SCHEMA = {
                               doc='longest wait for subscribers (s), then play anyway'),
     'bag.stats_file': Field('str', required=False, default='',
                             doc='write playback figures (timing error...) here as JSON'),
+    **foxglove_schema(),
 }
 
 
@@ -62,6 +68,11 @@ class BagPlayer(Node):
         except (BagError, ValueError) as exc:
             raise ParamsError('<parameters of bag_player>', 'bag.path', 'a bag that can be '
                               'played', f'{p["bag.path"]}: {exc}') from None
+        live = foxglove_from_params(p, '<parameters of bag_player>', 'ftc_ros bag_player',
+                                    self.player.played_types())
+        if live is not None:
+            self.player.attach_live(live)
+            self.get_logger().info(live.serving_line())
         self.finished = False
         self.timer = create_timer(self, 0.05, self._poll)
         self.get_logger().info(f'playing {len(self.player.pb)} messages of {p["bag.path"]} at '
@@ -77,6 +88,9 @@ class BagPlayer(Node):
         self.player.stop()
         st = self.player.stats()
         self.get_logger().info(stats_text(st))
+        if self.player.live is not None:
+            self.get_logger().info(self.player.live.summary())
+            self.player.live.stop()
         if self.stats_file:
             with open(self.stats_file, 'w', encoding='utf-8') as fh:
                 json.dump(st, fh, indent=2)

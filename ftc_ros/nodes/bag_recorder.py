@@ -28,6 +28,14 @@ or, while a run goes on, until nothing is queued; at most
 ``bag.drain_timeout`` s; a second signal skips this), then finalize the bag.
 Without ``bag.scenario_file`` the scenario is recorded from ``/ftc/scenario``
 (a replay publishes it).
+
+Live view: with ``foxglove.address`` (``[HOST:]PORT``; '' = off) the recorder
+also serves every topic it records over the Foxglove WebSocket protocol
+(:mod:`ftc_ros.foxglove`: ros2msg schemas, the received CDR bytes forwarded
+as they are, at most ``foxglove.rate`` messages a second per topic, failures
+and latched topics always). A non-loopback host needs
+``foxglove.allow_remote``. The port in use is logged (``foxglove: serving on
+ws://...``) and written to ``foxglove.info_file`` when one is given.
 """
 from __future__ import annotations
 
@@ -44,6 +52,8 @@ from ..bag import (CONTRACT_TOPICS, META_RECORDING, META_SCENARIO, SCENARIO_TOPI
                    LiveBagWriter, offered_qos_yaml, provenance_info, qos_dict, qos_yaml,
                    recording_qos, typestore)
 from ..bag_tools import STEP_TYPES, StepGaps, msg_class, step_of
+from ..foxglove import from_params as foxglove_from_params
+from ..foxglove import schema as foxglove_schema
 from ..params import Field, ParamsError, validate
 from . import intra
 from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
@@ -65,6 +75,7 @@ RECORDER_SCHEMA = {
                                    'long (s) before closing'),
     'graph.mode': Field('str', required=False, default='lockstep',
                         choices=['lockstep', 'realtime']),
+    **foxglove_schema(),
 }
 
 EXTRA_TOPICS = {'failures/state': 'ftc_msgs/msg/FailureState',
@@ -123,10 +134,13 @@ class BagRecorder(Node):
             topics[name if name.startswith('/') else '/' + name] = ty
         if scenario_text is None:
             topics[SCENARIO_TOPIC] = 'std_msgs/msg/String'
+        self.live = self._live_view(p, topics)
         try:
             self.writer = LiveBagWriter(p['bag.path'], scenario_text=scenario_text,
                                         provenance=provenance_info())
         except BagError as exc:
+            if self.live is not None:
+                self.live.stop()
             raise ParamsError('<parameters of bag_recorder>', 'bag.path',
                               'a new or empty directory', str(exc)) from None
         self.writer.add_metadata(META_RECORDING, {'json': json.dumps(self._recording(False))})
@@ -153,6 +167,17 @@ class BagRecorder(Node):
                                f'({self.mode}, log time = '
                                f'{"header stamp" if self.stamp_time else "receive time"})')
 
+    def _live_view(self, p: dict, topics: Dict[str, str]):
+        """The Foxglove server of ``foxglove.address`` (None when off); ParamsError if refused.
+
+        The topics whose type is known have their channels from the start.
+        """
+        live = foxglove_from_params(p, '<parameters of bag_recorder>', 'ftc_ros bag_recorder',
+                                    topics)
+        if live is not None:
+            self.get_logger().info(live.serving_line())
+        return live
+
     # -- subscriptions ---------------------------------------------------------------------
     def _discover(self) -> None:
         """Subscribe to every topic whose publishers discovery shows, with their offered QoS."""
@@ -172,10 +197,28 @@ class BagRecorder(Node):
             self.topics[topic] = ty
             if ty in STEP_TYPES:
                 self.steps[topic] = StepGaps()
-            self.subs.append(intra.create_subscription(self, cls, topic,
-                                                       self._callback(topic, ty), qos, raw=True))
+            callback = self._callback(topic, ty)
+            if self.live is not None:
+                callback = self._forwarding(callback, topic, ty, qos)
+            self.subs.append(intra.create_subscription(self, cls, topic, callback, qos,
+                                                       raw=True))
         if not self.pending:
             self.discovery_timer.cancel()
+
+    def _forwarding(self, record, topic: str, msgtype: str, qos):
+        """``record`` and then the live view's forwarder of the topic (latched: as offered)."""
+        from rclpy.qos import DurabilityPolicy
+        forward = self.live.add_topic(topic, msgtype,
+                                      latched=qos.durability == DurabilityPolicy.TRANSIENT_LOCAL)
+        if forward is None:
+            self.get_logger().warning(f'foxglove: not serving {topic}: no definition of '
+                                      f'{msgtype} here')
+            return record
+
+        def record_and_forward(data: bytes) -> None:
+            record(data)
+            forward(data)
+        return record_and_forward
 
     def _callback(self, topic: str, msgtype: str):
         write = self.writer.write_raw
@@ -242,6 +285,8 @@ class BagRecorder(Node):
         vals = {'messages': sum(self.counts.values()), 'missing_steps': missing,
                 'buffered': self.writer.buffered_messages}
         vals.update({f'missing {t}': g.missing for t, g in self.steps.items()})
+        if self.live is not None:
+            vals['foxglove'] = self.live.url
         self.diag.publish(level, f'{missing} steps missing' if missing else 'recording', vals)
 
     def _on_signal(self, signum, frame) -> None:  # noqa: ARG002 - signal handler signature
@@ -302,6 +347,9 @@ class BagRecorder(Node):
         for topic, ty in self.pending.items():
             if topic.lstrip('/') in CONTRACT_TOPICS:   # every bag holds the contract topics
                 self.writer.add_topic(topic, ty, fallback)
+        if self.live is not None:
+            self.get_logger().info(self.live.summary())
+            self.live.stop()
         rec = json.dumps(self._recording(True), sort_keys=True)
         self.writer.add_metadata(META_RECORDING, {'json': rec})
         self.writer.set_custom_data(META_RECORDING, rec)
