@@ -131,13 +131,15 @@ def cmd_run(args) -> int:
     if args.mode == 'offline':
         from .runner import run_offline_to
         timings: dict = {}
-        metrics = run_offline_to(scn, out, baselines=not args.no_baselines, timings=timings)
+        metrics = run_offline_to(scn, out, baselines=not args.no_baselines, timings=timings,
+                                 compression=args.bag_compression or 'zstd')
         _write_timings(timings)
     else:
         from .launch import run_graph
         metrics = run_graph(scn, out, mode=args.mode, domain_id=args.domain_id,
                             inject=args.inject_at, baselines=not args.no_baselines,
                             compose=args.compose, graph_params=graph_params,
+                            bag_compression=args.bag_compression or 'none',
                             **foxglove_kwargs(args))
     from .report import summary_text
     print(summary_text(metrics))
@@ -268,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--set', action='append', metavar='KEY=VALUE', default=[])
     r.add_argument('--force', action='store_true', help='run even if assumptions fail')
     r.add_argument('--no-baselines', action='store_true', help='skip the baseline runs')
+    r.add_argument('--bag-compression', choices=['none', 'zstd'], default=None,
+                   help="the bag's chunk compression (default: zstd offline, about 3.5x "
+                        'smaller; none in the graph modes, as ros2 bag record, so the '
+                        "recorder's CPU stays with the loop)")
     r.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the graph (default: own)')
     r.add_argument('--inject-at', type=float, action='append', metavar='T',
                    help="graph modes: send the schedule's failure at T through the service")

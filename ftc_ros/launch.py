@@ -291,7 +291,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
               wall_limit: Optional[float] = None, priority: Optional[str] = None,
               compose: bool = False, graph_params: Optional[Dict[str, object]] = None,
               foxglove: Optional[str] = None, foxglove_rate: float = 50.0,
-              foxglove_allow_remote: bool = False) -> dict:
+              foxglove_allow_remote: bool = False, bag_compression: str = 'none') -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report.
 
     ``compose``: the five nodes in one process (``graph_container``), messages
@@ -299,7 +299,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     every node (checked by :func:`graph_overrides` first). ``foxglove``:
     ``[HOST:]PORT`` of the live view the recorder serves (:mod:`ftc_ros.foxglove`;
     its address is written to out/foxglove.json), at most ``foxglove_rate``
-    messages a second per topic.
+    messages a second per topic. ``bag_compression``: the recorder's
+    ``bag.compression`` (``none`` or ``zstd``).
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -325,11 +326,12 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     params_file.write_text(to_params_yaml(params))
     domain_id = pick_domain_id() if domain_id is None else int(domain_id)
     timing_file = out / 'timing.json'
-    extra = {'plant_sim': ['-p', f'graph.timing_file:={timing_file}']}
+    extra = {'plant_sim': ['-p', f'graph.timing_file:={timing_file}'],
+             'bag_recorder': ['-p', f'bag.compression:={bag_compression}']}
     if foxglove:        # the live view: served by the recorder (ftc_ros.foxglove)
         from .foxglove import INFO_FILE, node_args
-        extra['bag_recorder'] = node_args(foxglove, foxglove_rate, foxglove_allow_remote,
-                                          out.resolve() / INFO_FILE)
+        extra['bag_recorder'] += node_args(foxglove, foxglove_rate, foxglove_allow_remote,
+                                           out.resolve() / INFO_FILE)
     t_wall0 = time.monotonic()
     # Compile every kernel here, once, into numba's on-disk cache: the nodes then load it
     # in about a second each. Left to them, five processes on a cold cache compile the

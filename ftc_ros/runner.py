@@ -24,12 +24,13 @@ def run_baselines(scn) -> Dict[str, RunResult]:
 
 
 def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int = 1,
-              timings: dict | None = None) -> dict:
+              timings: dict | None = None, compression: str = 'zstd') -> dict:
     """Bag to ``out/bag``, report to ``out/report``; returns the metrics.
 
     ``processes`` > 1: the figures are drawn by that many forked processes while
     this one writes the bag (call it with no other thread running). ``timings``:
     filled with the wall time (s) of ``bag`` and ``report`` (the wait after the bag).
+    ``compression``: the bag's chunks, ``none`` (as ``ros2 bag record``) or ``zstd``.
     """
     import time
     timings = {} if timings is None else timings
@@ -44,7 +45,7 @@ def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int 
                                                       if v is not None})
     t0 = time.perf_counter()
     write_result(result, out / 'bag', scenario_text=text, provenance=provenance_info(),
-                 compression='zstd')
+                 compression=None if compression == 'none' else compression)
     t1 = time.perf_counter()
     metrics = report.wait()
     timings['bag'] = t1 - t0
@@ -53,7 +54,8 @@ def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int 
 
 
 def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True,
-                   parallel: bool | None = None, timings: dict | None = None) -> dict:
+                   parallel: bool | None = None, timings: dict | None = None,
+                   compression: str = 'zstd') -> dict:
     """``ftc-ros run --mode offline``: main run + baselines, bag and report.
 
     Where this process may use more than one CPU (``parallel=None``: see
@@ -110,4 +112,4 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
     timings['engine'] = t1 - t0
     timings['baselines'] = time.perf_counter() - t1
     return write_run(res, scn, out, base, processes=min(cpus, 2) if parallel else 1,
-                     timings=timings)
+                     timings=timings, compression=compression)

@@ -26,12 +26,22 @@ def ftc_ros(*args, timeout=600):
                           env=dict(os.environ))
 
 
+def _chunk_compressions(bag_dir):
+    from mcap.reader import make_reader
+    (f,) = sorted(bag_dir.glob('*.mcap'))
+    with open(f, 'rb') as fh:
+        return {c.compression for c in make_reader(fh).get_summary().chunk_indexes}
+
+
 def test_composed_lockstep_is_bit_identical_to_offline(tmp_path, domain_id, compiled_kernels):
+    """Composed lockstep == offline, bit for bit; the recorder writing zstd chunks."""
     out = tmp_path / 'run'
     sets = [a for s in LOCKSTEP_SETS for a in ('--set', s)]
     proc = ftc_ros('run', KAMALI, '--mode', 'lockstep', '--compose', '--out', out,
-                   '--no-baselines', '--domain-id', domain_id, '--inject-at', '12.0', *sets)
+                   '--no-baselines', '--domain-id', domain_id, '--inject-at', '12.0',
+                   '--bag-compression', 'zstd', *sets)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert _chunk_compressions(out / 'bag') == {'zstd'}
     scn = load_scenario(KAMALI, LOCKSTEP_SETS)
     graph = result_from_bag(out / 'bag', scn, 'lockstep')
     offline = system_of(scn).run_offline(scn)
@@ -58,6 +68,19 @@ def test_composed_arms_lockstep_is_bit_identical_to_offline(tmp_path, domain_id,
     offline = system_of(scn).run_offline(scn)
     assert graph.steps == offline.steps
     assert_bit_identical(graph, offline, scn.dt)
+
+
+def test_offline_bag_compression_option(tmp_path):
+    """Offline bags are zstd by default, plain with --bag-compression none; others refused."""
+    short = ['--set', 'scenario.duration=0.5', '--no-baselines']
+    for opt, want in (([], {'zstd'}), (['--bag-compression', 'none'], {''})):
+        out = tmp_path / f'run{len(opt)}'
+        proc = ftc_ros('run', KAMALI, '--out', out, *short, *opt)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert _chunk_compressions(out / 'bag') == want, opt
+    proc = ftc_ros('run', KAMALI, '--out', tmp_path / 'bad', *short, '--bag-compression', 'lz4')
+    assert proc.returncode == 2 and '--bag-compression' in proc.stderr
+    assert not (tmp_path / 'bad').exists()
 
 
 def _graph_node(domain_id):

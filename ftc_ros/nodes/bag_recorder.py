@@ -70,6 +70,9 @@ RECORDER_SCHEMA = {
     'bag.flush_period': Field('float', required=False, default=0.5, min=0.0,
                               min_exclusive=True,
                               doc='write the chunk in progress to disk at least this often (s)'),
+    'bag.compression': Field('str', required=False, default='none', choices=['none', 'zstd'],
+                             doc='chunk compression (none, as ros2 bag record; zstd: '
+                                 'about 3.5x smaller)'),
     'bag.drain_timeout': Field('float', required=False, default=10.0, min=0.0,
                                doc='on SIGINT/SIGTERM: take queued messages for at most this '
                                    'long (s) before closing'),
@@ -137,7 +140,8 @@ class BagRecorder(Node):
         self.live = self._live_view(p, topics)
         try:
             self.writer = LiveBagWriter(p['bag.path'], scenario_text=scenario_text,
-                                        provenance=provenance_info())
+                                        provenance=provenance_info(),
+                                        compression=p['bag.compression'])
         except BagError as exc:
             if self.live is not None:
                 self.live.stop()
