@@ -126,6 +126,7 @@ class BagWriter:
         self.chunk_size = int(chunk_size)
         self._fsync = bool(fsync)
         self._pool = None
+        self._threads = max(0, int(compress_threads))
         self._sealed: collections.deque = collections.deque()
         if int(compress_threads) > 0:
             from concurrent.futures import ThreadPoolExecutor
@@ -428,7 +429,7 @@ class BagWriter:
             zstd = True if self._zstd is not None else None     # the thread's own compressor
             self._sealed.append((self._pool.submit(self._seal, data, zstd), job))
             self._new_chunk()
-            while len(self._sealed) > 2 * self._pool._max_workers or (
+            while len(self._sealed) > 2 * self._threads or (
                     self._sealed and self._sealed[0][0].done()):
                 self._write_sealed()
             return
