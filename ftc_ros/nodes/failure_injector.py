@@ -134,17 +134,21 @@ class FailureInjector(Node):
                 self.get_logger().warning('dropped actuators/command with a wrong length or a '
                                        'non-finite entry', throttle_duration_sec=1.0)
             return
+        self._apply(v, msg.step, lambda u: self._publish_applied(msg, u))
+
+    def _apply(self, v: np.ndarray, k: int, publish) -> None:
+        """Command ``v`` of step ``k``: watchdog reset, the layer step, ``publish(u)``, events."""
         self.last_cmd_wall = wall()
         if self.watchdog_on:
             self.watchdog_on = False
             self._watchdog_event(False)
-        self.layer.k = msg.step
+        self.layer.k = k
         u = self.layer.step(v)
-        self._publish_applied(msg, u)
+        publish(u)
         fired = self.layer.fired_events()
         if fired:
             for code in fired:
-                self._publish_event(code, msg.step)
+                self._publish_event(code, k)
             self._publish_failure_state()
 
     def _joint_state(self, msg) -> None:
@@ -165,19 +169,8 @@ class FailureInjector(Node):
                                       f'a non-finite entry (expected {self.N} values in the '
                                       f'order of graph.joints)', throttle_duration_sec=1.0)
             return
-        self.last_cmd_wall = wall()
-        if self.watchdog_on:
-            self.watchdog_on = False
-            self._watchdog_event(False)
-        self.layer.k = max(self.layer.k, self.k_state)
-        k = self.layer.k
-        u = self.layer.step(v)
-        self.pub.publish(r2c.command_message(u, self.Float64MultiArray))
-        fired = self.layer.fired_events()
-        if fired:
-            for code in fired:
-                self._publish_event(code, k)
-            self._publish_failure_state()
+        self._apply(v, max(self.layer.k, self.k_state),
+                    lambda u: self.pub.publish(r2c.command_message(u, self.Float64MultiArray)))
 
     def _publish_applied(self, cmd: ActuatorCommand, u: np.ndarray) -> None:
         out = ActuatorCommand()

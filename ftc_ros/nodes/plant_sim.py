@@ -248,12 +248,16 @@ class PlantSim(Node):
                                    f'non-finite entry (step {msg.step})',
                                    throttle_duration_sec=1.0)
             return
+        self._take_input(u, msg.step)
+
+    def _take_input(self, u: np.ndarray, k: int) -> None:
+        """Realtime: hold input ``u``, the answer to state ``k`` (latency, watchdog reset)."""
         now = wall()
         self.u = u
         self.u_wall = now
-        if msg.step in self.pub_wall:
-            self.latency.append(now - self.pub_wall[msg.step])
-            self.applied_for = max(self.applied_for or 0, msg.step)
+        if k in self.pub_wall:
+            self.latency.append(now - self.pub_wall[k])
+            self.applied_for = max(self.applied_for or 0, k)
         if self.watchdog_on:
             self.watchdog_on = False
             self._watchdog_event(False)
@@ -269,17 +273,7 @@ class PlantSim(Node):
                                       f'non-finite entry (expected {self.N} values in the '
                                       f'order of graph.joints)', throttle_duration_sec=1.0)
             return
-        now = wall()
-        self.u = u
-        self.u_wall = now
-        # no step in the message: it answers the newest state published
-        k = self.plant.k
-        if k in self.pub_wall:
-            self.latency.append(now - self.pub_wall[k])
-            self.applied_for = max(self.applied_for or 0, k)
-        if self.watchdog_on:
-            self.watchdog_on = False
-            self._watchdog_event(False)
+        self._take_input(u, self.plant.k)   # no step in the message: the newest state's
 
     # -- realtime ---------------------------------------------------------------------------
     def _watchdog_event(self, on: bool) -> None:
