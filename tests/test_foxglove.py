@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import re
 import signal
 import struct
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import CONFIG, KAMALI, node_exe
+from conftest import CONFIG, KAMALI, kill_run_leftovers, node_exe
 from ftc_ros import foxglove as fx
 from ftc_ros.bag import CONTRACT_TOPICS
 from ftc_ros.bag.types import msgdef_text, typestore
@@ -419,12 +418,7 @@ def _stop_run(proc, out: Path) -> None:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    pids = json.loads((out / 'pids.json').read_text()) if (out / 'pids.json').exists() else {}
-    for pid in set(pids.values()):
-        try:
-            os.kill(pid, signal.SIGKILL)        # normally gone already (ProcessLookupError)
-        except ProcessLookupError:
-            pass
+    kill_run_leftovers(out)                     # normally gone already
 
 
 @pytest.mark.parametrize('compose', [True, False], ids=['composed', 'five_processes'])

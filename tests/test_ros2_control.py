@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import CONFIG, KAMALI, node_exe
+from conftest import CONFIG, KAMALI, kill_run_leftovers, node_exe
 from ftc_ros.bag import read_messages, result_from_bag
 from ftc_ros.nodes import ros2_control as r2c
 from ftc_ros.nodes.common import GRAPH_SCHEMA, check_graph_scenario, check_graph_values
@@ -335,23 +335,6 @@ def _introspect(domain_id, run, deadline, compose):
         rclpy.shutdown(context=ctx)
 
 
-def _kill_leftovers(out):
-    """SIGKILL any node process of the run still alive (the launcher stops them itself)."""
-    pids = out / 'pids.json'
-    if not pids.exists():
-        return
-    for pid in set(json.loads(pids.read_text()).values()):
-        try:
-            cmdline = open(f'/proc/{pid}/cmdline', 'rb').read()
-        except OSError:
-            continue
-        if b'ftc_ros' in cmdline:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-
-
 def _run_realtime(tmp_path, domain_id, compose, sets):
     """ftc-ros run (realtime, ros2_control) while the graph API is looked at; (out, output)."""
     out = tmp_path / 'rt'
@@ -377,7 +360,7 @@ def _run_realtime(tmp_path, domain_id, compose, sets):
             except subprocess.TimeoutExpired:
                 run.kill()
                 run.communicate()
-        _kill_leftovers(out)
+        kill_run_leftovers(out)
     assert run.returncode == 0, text
     return out, text
 
@@ -488,7 +471,7 @@ def test_arms_ros2_control_graph_as_five_processes(tmp_path, own_domain, compile
         if run.poll() is None:
             run.kill()
             run.communicate()
-        _kill_leftovers(out)
+        kill_run_leftovers(out)
     assert run.returncode == 130, text          # interrupted, as asked
     for name, pid in json.loads((out / 'pids.json').read_text()).items():
         assert not os.path.exists(f'/proc/{pid}') or \
