@@ -12,9 +12,11 @@
 
 and returns the metrics dict. Every time axis marks the failure events (dotted
 vertical lines with a label such as ``u12 stuck -1.0 @ 60 s``) and, for a diverged
-run, the end of the run (red line). Long runs are reduced to at most
-:data:`MAX_POINTS` points per curve with a min/max envelope, so short spikes stay
-visible while a 200 000-step run still plots in a few seconds.
+run, the end of the run (red line). Curves are drawn from each pixel column's
+first, last, lowest and highest sample (:class:`EnvelopeLine`), so short spikes
+stay visible while a 400 000-step run plots in well under a second per figure.
+(:func:`envelope`, reducing to :data:`MAX_POINTS` samples in equal buckets, is
+kept as a plain reduction for callers outside the figures.)
 
 :func:`write_csv` writes the series as one CSV file and :func:`summary_text` turns
 a metrics dict into a few console lines. No ROS imports: this runs anywhere
@@ -208,7 +210,7 @@ class EnvelopeLine(Line2D):
     non-finite sample, which stays a gap), so every pixel column shows the
     full data's min and max, at any figure size or layout, from a few thousand
     points instead of hundreds of thousands. Until the first draw the line
-    holds the sample-bucket :func:`envelope` (data limits and legends).
+    holds the end points and the extremes (for the data limits and legends).
     """
 
     def __init__(self, t, y, **kw):
@@ -257,27 +259,6 @@ class EnvelopeLine(Line2D):
         super().draw(renderer)
 
 
-def _column_samples_np(col: np.ndarray, y: np.ndarray) -> np.ndarray | None:
-    """Indices kept per column (numpy; see :func:`_column_samples`)."""
-    n = col.shape[0]
-    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
-    if starts.size * 4 >= n:
-        return None
-    ends = np.r_[starts[1:], n] - 1
-    seg = np.repeat(np.arange(starts.size), np.diff(np.r_[starts, n]))
-    with np.errstate(invalid='ignore'):
-        lo = np.fmin.reduceat(y, starts)
-        hi = np.fmax.reduceat(y, starts)
-    ar = np.arange(n)
-    nan = np.isnan(y)
-    idx = [starts, ends, np.minimum.reduceat(np.where(y == lo[seg], ar, n), starts),
-           np.minimum.reduceat(np.where(y == hi[seg], ar, n), starts)]
-    if nan.any():
-        idx.append(np.minimum.reduceat(np.where(nan, ar, n), starts))
-    idx = np.unique(np.concatenate(idx))
-    return idx[idx < n]
-
-
 _COLUMNS = None
 
 
@@ -286,12 +267,10 @@ def _column_samples(col: np.ndarray, y: np.ndarray) -> np.ndarray | None:
 
     Per run of equal ``col``: its first and last sample, its lowest and highest
     (the first of equals; NaN skipped) and its first NaN; None when the columns
-    are so many that every sample is drawn anyway. One compiled pass (numpy
-    with ``FTC_ROS_NO_JIT=1``).
+    are so many that every sample is drawn anyway. One compiled pass (plain
+    Python with ``FTC_ROS_NO_JIT=1``).
     """
     global _COLUMNS
-    if os.environ.get('FTC_ROS_NO_JIT') == '1':
-        return _column_samples_np(col, y)
     if _COLUMNS is None:
         from ftc_ros.core.jit import njit
 
