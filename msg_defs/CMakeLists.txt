@@ -34,6 +34,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FailureEvent.msg"
   "msg/FailureState.msg"
   "msg/ControllerStatus.msg"
+  "msg/MeasuredState.msg"
   "srv/InjectFailure.srv"
   "srv/ClearFailures.srv"
   "srv/ListActuators.srv"

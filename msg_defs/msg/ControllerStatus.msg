@@ -14,3 +14,6 @@ uint8 STATUS_OK=0
 uint8 STATUS_BAD_INPUT=1  # an input message had the wrong length or a non-finite entry
 uint8 status
 string message            # why, when status is not STATUS_OK
+# Appended (sensor layer): measured samples the controller replaced by the last valid
+# one (sensors/measured entries marked invalid: dropouts), counted from the start.
+uint32 held_samples

@@ -1,4 +1,5 @@
-# A change of one actuator's failure mode, as applied by the failure injector.
+# A change of one actuator's or sensor's failure mode, as applied by the failure
+# injector (actuators) or by plant_sim's sensor layer (sensors, field `target`).
 #
 # Actuator law (per actuator j):
 #   u_j = sigma_j * u_bar_j + (1 - sigma_j) * k_j * v_j, clipped to the limits.
@@ -9,6 +10,22 @@ uint8 MODE_LOCK_IN_PLACE=2          # sigma = 1, u_bar = the applied value at fa
 uint8 MODE_FLOAT=3                  # sigma = 1, u_bar = 0
 uint8 MODE_HARD_OVER=4              # sigma = 1, u_bar = upper limit if value >= 0 else lower limit
 uint8 MODE_LOSS_OF_EFFECTIVENESS=5  # sigma = 0, k = value, 0 < value < 1
+uint8 MODE_LAG=6                    # actuator: first-order lag, time constant value > 0 (s)
+uint8 MODE_RATE_LIMIT=7             # actuator: |du/dt| <= value (> 0, units per second)
+uint8 MODE_BIAS=8                   # sensor: measured = true + value
+uint8 MODE_DRIFT=9                  # sensor: measured = true + value * (t - start) (value per s)
+uint8 MODE_SCALE=10                 # sensor: measured = value * true (value > 0)
+uint8 MODE_NOISE=11                 # sensor: measured = true + N(0, value^2) (seeded)
+uint8 MODE_GARBAGE=12               # sensor: measured uniform in [value, value2) (seeded)
+uint8 MODE_DELAYED=13               # sensor: measured = its input value steps ago (value >= 1)
+uint8 MODE_SLOW=14                  # sensor: a new sample every value steps (>= 1), held between
+uint8 MODE_DROPOUT=15               # sensor: no valid sample (sent invalid; the consumer holds)
+uint8 MODE_INTERMITTENT=16          # inner_mode on and off: period, duty (or seeded random)
+# (MODE_STUCK on a sensor: the measured value holds the value it had.)
+
+# What failed (field `target`).
+uint8 TARGET_ACTUATOR=0
+uint8 TARGET_SENSOR=1
 
 # Where the event came from (field `source`).
 uint8 SOURCE_SCHEDULE=0   # the scenario file's failure schedule
@@ -27,3 +44,14 @@ float64 start_time        # simulated time the failure takes effect
 float64 duration          # 0 = permanent
 uint8 source
 string message            # human-readable summary
+# Appended for sensor faults and the newer modes; zero values mean what they meant before.
+uint8 target              # TARGET_*: 0 = an actuator (as before), 1 = a sensor
+string sensor             # the sensor's (measured signal's) name when target = TARGET_SENSOR
+uint8 inner_mode          # MODE_INTERMITTENT: the mode switched on and off (value applies to it)
+float64 value2            # second mode parameter: GARBAGE upper bound
+float64 period            # MODE_INTERMITTENT: period in s
+float64 duty              # MODE_INTERMITTENT: on share of a period, in (0, 1]
+bool random               # MODE_INTERMITTENT: each period on with probability duty (seeded)
+uint64 seed               # NOISE, GARBAGE, random INTERMITTENT: draws are a function of
+                          # (seed, the signal's name, step); 0 = the scenario's faults.seed
+uint64 step               # control step at which it took effect
