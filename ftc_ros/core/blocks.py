@@ -13,7 +13,7 @@ from typing import Callable, Dict, Iterator, List, Optional
 
 import numpy as np
 
-from .actuators import MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES, ActuatorLayer
+from .actuators import INTERMITTENT, MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES, ActuatorLayer
 from .jit import njit
 from .result import FailureRecord
 from .signals import BLOCK
@@ -82,7 +82,13 @@ def drive_blocks(K: int, block: Callable, logs: Dict[str, np.ndarray]):
 
 
 def failure_records(act: ActuatorLayer, fired_log, dt_ns: int) -> List[FailureRecord]:
-    """FailureRecords from (k, event code) rows of the actuator layer's fired log."""
+    """FailureRecords from (k, event code) rows of the actuator layer's fired log.
+
+    ``applied_value``: the value asked for (NaN for lock in place, resolved only
+    as it runs, intermittent lock included; 0 for a repair). An intermittent event's
+    row names its inner mode and carries period, duty, random and seed (the seed
+    used: the layer's where the spec gives 0); an expiry's row is a plain repair.
+    """
     out = []
     for k, code in fired_log:
         k = int(k)
@@ -90,13 +96,19 @@ def failure_records(act: ActuatorLayer, fired_log, dt_ns: int) -> List[FailureRe
         e = code if code >= 0 else -code - 1
         spec = act.specs[e]
         mode = spec.mode if code >= 0 else 0
+        intermittent = mode == INTERMITTENT
         applied = spec.value
-        if code >= 0 and mode == 2:
+        if code >= 0 and (mode == 2 or (intermittent and spec.inner == 2)):
             applied = float('nan')
+        extra = {}
+        if intermittent:
+            extra = dict(inner=MODE_NAMES[spec.inner], period=float(spec.period),
+                         duty=float(spec.duty), random=bool(spec.random),
+                         seed=int(act.ev_seed[e]))
         out.append(FailureRecord(
             t=(k * dt_ns) / 1e9, step=k, actuator=act.names[spec.actuator],
             index=spec.actuator, mode=MODE_NAMES[mode], value=spec.value,
             applied_value=applied if code >= 0 else 0.0,
             source=SOURCE_NAMES[spec.source] if code >= 0 else SOURCE_NAMES[SOURCE_EXPIRED],
-            duration=spec.duration))
+            duration=spec.duration, target='actuator', **extra))
     return out
