@@ -45,6 +45,14 @@ normalised (backward-Euler) step of eq. (14)-(16) that is bounded for any
 gap; then step k runs as always. The law has no other time-integrating state.
 Elapsed time comes from step counters (docs/cooperating_arms.md, "Elapsed time").
 
+Robust modifications (``controller.modification``; docs/cooperating_arms.md,
+"Robust modifications") act on theta, rho and K alike: ``sigma`` / ``e_mod``
+(leak sigma Gamma Theta / nu |r_z| Gamma Theta, integrated exactly over the
+step), ``projection`` (theta_j, rho_j, K_j each scaled back onto its ball) and
+``dead_zone`` (no adaptation while |r_z| <= e0). They travel in the gain vector
+g_k (layout ``GK_*``), which every caller already passes; with ``none`` g_k is
+the 3 gains of eq. (16) and the kernels run the law above bit for bit.
+
 Baseline (``computed_torque``): failure-unaware computed-torque control with
 the true model and the same gains, the torque distributed over all n m
 actuators by the pseudo-inverse of E^T:
@@ -55,6 +63,7 @@ actuators by the pseudo-inverse of E^T:
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import List, Optional, Sequence, Tuple
 
@@ -67,6 +76,16 @@ from .manipulators import STATUS_OK, STATUS_TEXT, ArmsModel, arms_kinematics, in
 
 KIND_ADAPTIVE, KIND_COMPUTED_TORQUE = 0, 1
 KIND_NAMES = {'adaptive': KIND_ADAPTIVE, 'computed_torque': KIND_COMPUTED_TORQUE}
+
+#: robust modifications of eq. (14)-(16) (``controller.modification``, docs/cooperating_arms.md,
+#: "Robust modifications"): 0 is the paper's law unmodified
+MOD_NONE, MOD_SIGMA, MOD_E_MOD, MOD_PROJECTION, MOD_DEAD_ZONE = 0, 1, 2, 3, 4
+MOD_NAMES = {'none': MOD_NONE, 'sigma': MOD_SIGMA, 'e_mod': MOD_E_MOD,
+             'projection': MOD_PROJECTION, 'dead_zone': MOD_DEAD_ZONE}
+#: layout of the law vector g_k: the gains gamma_K of eq. (16) (3), then, with a
+#: modification only, [code, sigma or nu, e0, bounds (3 N: theta_j, rho_j, K_j)]; every
+#: kernel that takes g_k so receives the modification (:class:`ArmsController`)
+GK_MOD, GK_RATE, GK_E0, GK_BOUNDS = 3, 4, 5, 6
 
 
 @njit
@@ -142,12 +161,147 @@ def pattern_pinv(E, live, Hp):
 
 
 @njit
+def _leak_factors(x):
+    """(exp(-x), (1 - exp(-x)) / x) for x >= 0: the exact step of z' = -a z + b over h, x = a h."""
+    if x <= 0.0:
+        return 1.0, 1.0
+    return math.exp(-x), -math.expm1(-x) / x
+
+
+@njit
+def _mod_setup(h, r, g_theta, g_rho, g_k, dth, fth, d3, f3):
+    """Whether the modification g_k[GK_MOD] lets the estimates move over h; the leak factors.
+
+    ||r_z|| decides the dead zone and scales the e-modification's leak. Writes
+    dth, fth (n_theta) and d3, f3 ((2, 3): rho, K) with :func:`_leak_factors` of
+    a Gamma h, a = sigma (sigma), nu ||r_z|| (e_mod) or 0 (projection, dead zone).
+    """
+    mod = int(g_k[GK_MOD])
+    rn = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    if mod == 4 and rn <= g_k[GK_E0]:
+        return False
+    a = 0.0
+    if mod == 1:
+        a = g_k[GK_RATE]
+    elif mod == 2:
+        a = g_k[GK_RATE] * rn
+    for c in range(g_theta.shape[0]):
+        dth[c], fth[c] = _leak_factors(a * g_theta[c] * h)
+    for b in range(3):
+        d3[0, b], f3[0, b] = _leak_factors(a * g_rho[b] * h)
+        d3[1, b], f3[1, b] = _leak_factors(a * g_k[b] * h)
+    return True
+
+
+@njit
+def _mod_update(gs, j, live, Hp, Yz, r, theta, rho, kh, g_theta, g_rho, g_k, dth, fth, d3, f3,
+                z):
+    """Eq. (14)-(16) for actuator j, every live pattern, leak factors of :func:`_mod_setup`.
+
+    gs = h E_(j) r_z: Theta <- d Theta + f (the unmodified increment over h)
+    component-wise (d = f = 1 without a leak: the plain increment, exactly).
+    """
+    nt = theta.shape[2]
+    for p in range(live.shape[0]):
+        if live[p, j] == 0.0:
+            continue
+        h0 = Hp[p, j, 0]
+        h1 = Hp[p, j, 1]
+        h2 = Hp[p, j, 2]
+        th_jp = theta[j, p]
+        rh = rho[j, p]
+        kk = kh[j, p]
+        for c in range(nt):
+            z[c] = h0 * Yz[0, c] + h1 * Yz[1, c] + h2 * Yz[2, c]
+        for c in range(nt):
+            th_jp[c] = dth[c] * th_jp[c] - fth[c] * (gs * g_theta[c] * z[c])   # eq. (14)
+        rh[0] = d3[0, 0] * rh[0] + f3[0, 0] * (gs * g_rho[0] * h0)          # eq. (15)
+        rh[1] = d3[0, 1] * rh[1] + f3[0, 1] * (gs * g_rho[1] * h1)
+        rh[2] = d3[0, 2] * rh[2] + f3[0, 2] * (gs * g_rho[2] * h2)
+        kk[0] = d3[1, 0] * kk[0] + f3[1, 0] * (gs * g_k[0] * h0 * r[0])     # eq. (16)
+        kk[1] = d3[1, 1] * kk[1] + f3[1, 1] * (gs * g_k[1] * h1 * r[1])
+        kk[2] = d3[1, 2] * kk[2] + f3[1, 2] * (gs * g_k[2] * h2 * r[2])
+
+
+@njit
+def _scale_onto(a, bound):
+    """Scale the 2-D array a (one estimate group) back onto the ball |a| <= bound."""
+    acc = 0.0
+    for p in range(a.shape[0]):
+        for c in range(a.shape[1]):
+            acc += a[p, c] * a[p, c]
+    nrm = np.sqrt(acc)
+    if nrm > bound:
+        s = bound / nrm
+        for p in range(a.shape[0]):
+            for c in range(a.shape[1]):
+                a[p, c] *= s
+
+
+@njit
+def _mod_project(j, theta, rho, kh, g_k):
+    """Projection: the groups theta_j, rho_j, K_j (over every pattern) onto their balls."""
+    N = theta.shape[0]
+    _scale_onto(theta[j], g_k[GK_BOUNDS + j])
+    _scale_onto(rho[j], g_k[GK_BOUNDS + N + j])
+    _scale_onto(kh[j], g_k[GK_BOUNDS + 2 * N + j])
+
+
+@njit
+def _arms_modified_law(dt, r, E, Yz, Hp, live, theta, rho, kh, g_theta, g_rho, g_k, adapting,
+                       v):
+    """The rest of :func:`arms_adaptive_step` under a robust modification (g_k longer than 3).
+
+    Same semi-implicit order: for each actuator j the estimates advance first
+    (leaked, or frozen in the dead zone), are projected (projection), then v_j
+    uses them.
+    """
+    N = E.shape[0]
+    Np = live.shape[0]
+    nt = theta.shape[2]
+    z = np.empty(nt)
+    dth = np.empty(nt)
+    fth = np.empty(nt)
+    d3 = np.empty((2, 3))
+    f3 = np.empty((2, 3))
+    upd = adapting
+    if upd:
+        upd = _mod_setup(dt, r, g_theta, g_rho, g_k, dth, fth, d3, f3)
+    proj = int(g_k[GK_MOD]) == 3
+    for j in range(N):
+        if upd:
+            s_j = E[j, 0] * r[0] + E[j, 1] * r[1] + E[j, 2] * r[2]      # E_(j) r_z
+            _mod_update(dt * s_j, j, live, Hp, Yz, r, theta, rho, kh, g_theta, g_rho, g_k,
+                        dth, fth, d3, f3, z)
+            if proj:
+                _mod_project(j, theta, rho, kh, g_k)
+        acc = 0.0
+        for p in range(Np):
+            if live[p, j] == 0.0:
+                continue
+            h0 = Hp[p, j, 0]
+            h1 = Hp[p, j, 1]
+            h2 = Hp[p, j, 2]
+            th_jp = theta[j, p]
+            rh = rho[j, p]
+            kk = kh[j, p]
+            yth = 0.0
+            for c in range(nt):
+                yth += (h0 * Yz[0, c] + h1 * Yz[1, c] + h2 * Yz[2, c]) * th_jp[c]
+            acc += (yth - (h0 * rh[0] + h1 * rh[1] + h2 * rh[2])
+                    - (h0 * kk[0] * r[0] + h1 * kk[1] * r[1] + h2 * kk[2] * r[2]))
+        v[j] = acc
+
+
+@njit
 def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, live,
                        theta, rho, kh, g_theta, g_rho, g_k, adapting, v):
     """One control step of eq. (10), (13)-(16). Writes v (n m); advances the estimates.
 
     x = (x_c, x_c'); ym, ymd, ymdd = x_cd, x_cd', x_cd''; live: (Np, nm) masks
     1 - sigma_p; theta (nm, Np, n_theta), rho (nm, Np, 3), kh (nm, Np, 3).
+    g_k: the gains of eq. (16), followed by the robust modification when
+    there is one (``GK_*``; :func:`_arms_modified_law`).
     Returns a STATUS_* code of the kinematics (v = 0 when it is not ok).
     """
     N = lengths.shape[0] * lengths.shape[1]
@@ -163,6 +317,11 @@ def arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, la
         return st
     Hp = np.empty((Np, N, 3))
     pattern_pinv(E, live, Hp)
+    if g_k.shape[0] > 3:
+        # a robust modification (docs/cooperating_arms.md, "Robust modifications")
+        _arms_modified_law(dt, r, E, Yz, Hp, live, theta, rho, kh, g_theta, g_rho, g_k,
+                           adapting, v)
+        return STATUS_OK
     z = np.empty(nt)
     for j in range(N):
         s_j = E[j, 0] * r[0] + E[j, 1] * r[1] + E[j, 2] * r[2]      # E_(j) r_z
@@ -221,7 +380,9 @@ def arms_catch_up(h, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, k0,
     consistent (r' = r_z + O(h)) and bounded for any h: the task force the step
     adds, E^T delta v, has |K_0^-1/2 E^T delta v| <= |K_0^1/2 r_z|, and
     |delta Theta_j| <= |Gamma phi_j| |E_(j) S^+ K_0^1/2| |K_0^1/2 r_z|
-    (docs/cooperating_arms.md, "Elapsed time"). Returns a STATUS_* code of the
+    (docs/cooperating_arms.md, "Elapsed time"). A robust modification in g_k
+    acts over the gap: the dead zone on the held r_z, the leak integrated
+    exactly around the normalised step, projection at the end. Returns a STATUS_* code of the
     kinematics at the held pose (nothing moves when it is not ok or h <= 0).
     """
     if not h > 0.0:
@@ -266,6 +427,21 @@ def arms_catch_up(h, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam, k0,
     for a in range(3):
         rp[a] = Ai[a, 0] * k0[0] * r[0] + Ai[a, 1] * k0[1] * r[1] + Ai[a, 2] * k0[2] * r[2]
     z = np.empty(nt)
+    if g_k.shape[0] > 3:
+        # robust modification: dead zone on the held r_z, the leak exactly over h around
+        # the normalised step, projection at the end of the gap
+        dth = np.empty(nt)
+        fth = np.empty(nt)
+        d3 = np.empty((2, 3))
+        f3 = np.empty((2, 3))
+        if _mod_setup(h, r, g_theta, g_rho, g_k, dth, fth, d3, f3):
+            for j in range(N):
+                gs = h * (E[j, 0] * rp[0] + E[j, 1] * rp[1] + E[j, 2] * rp[2])
+                _mod_update(gs, j, live, Hp, Yz, r, theta, rho, kh, g_theta, g_rho, g_k,
+                            dth, fth, d3, f3, z)
+                if int(g_k[GK_MOD]) == 3:
+                    _mod_project(j, theta, rho, kh, g_k)
+        return st
     for j in range(N):
         gs = h * (E[j, 0] * rp[0] + E[j, 1] * rp[1] + E[j, 2] * rp[2])     # h E_(j) r'
         for p in range(Np):
@@ -513,7 +689,9 @@ class ArmsController:
 
     def __init__(self, model: ArmsModel, patterns: PatternSet, lam, k0, gamma_theta, gamma_rho,
                  gamma_k, dt_ns: int, kind: str = 'adaptive', theta0: Optional[np.ndarray] = None,
-                 adapt: bool = True):
+                 adapt: bool = True, modification: str = 'none', sigma: Optional[float] = None,
+                 e_mod_nu: Optional[float] = None, projection_bounds=None,
+                 dead_zone: Optional[float] = None):
         self.model = model
         self.patterns = patterns
         self.kind = kind
@@ -526,6 +704,7 @@ class ArmsController:
         self.g_theta = np.broadcast_to(np.asarray(gamma_theta, float), (nt,)).copy()
         self.g_rho = np.broadcast_to(np.asarray(gamma_rho, float), (3,)).copy()
         self.g_k = np.broadcast_to(np.asarray(gamma_k, float), (3,)).copy()
+        self._set_modification(modification, sigma, e_mod_nu, projection_bounds, dead_zone)
         self.live = np.ascontiguousarray(patterns.live)
         N, Np = model.N, patterns.N
         self.theta = np.zeros((N, Np, nt))
@@ -543,6 +722,44 @@ class ArmsController:
         # (-1: none yet)
         self.pending = 0
         self.k_last = -1
+
+    def _set_modification(self, modification, sigma, e_mod_nu, projection_bounds,
+                          dead_zone) -> None:
+        """Check the robust modification and append it to g_k (layout GK_*).
+
+        ``none`` leaves g_k the 3 gains of eq. (16): the paper's law bit for bit.
+        """
+        if modification not in MOD_NAMES:
+            raise ValueError(f'controller.modification: expected one of '
+                             f'{", ".join(MOD_NAMES)}, found {modification!r}')
+        self.modification = modification
+        if modification == 'none':
+            return
+        N = self.model.N
+        rate = e0 = 0.0
+        bounds = np.zeros(3 * N)
+        need = {'sigma': ('controller.sigma', sigma), 'e_mod': ('controller.e_mod_nu', e_mod_nu),
+                'dead_zone': ('controller.dead_zone', dead_zone)}
+        if modification in need:
+            key, val = need[modification]
+            if val is None or not float(val) > 0.0 or not math.isfinite(float(val)):
+                raise ValueError(f'{key}: expected a float > 0 with controller.modification = '
+                                 f'{modification}, found {val!r}')
+            if modification == 'dead_zone':
+                e0 = float(val)
+            else:
+                rate = float(val)
+        else:
+            b = None if projection_bounds is None else np.asarray(projection_bounds, float)
+            if b is None or b.shape != (3 * N,) or not np.all(b > 0.0) \
+                    or not np.all(np.isfinite(b)):
+                raise ValueError(f'controller.projection_bounds: expected {3 * N} floats > 0 '
+                                 f'(one per estimate group: {", ".join(self.estimate_names)}) '
+                                 f'with controller.modification = projection, found '
+                                 f'{projection_bounds!r}')
+            bounds[:] = b
+        self.g_k = np.concatenate([self.g_k, [float(MOD_NAMES[modification]), rate, e0],
+                                   bounds])
 
     @property
     def N(self) -> int:

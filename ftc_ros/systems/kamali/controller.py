@@ -35,12 +35,22 @@ Choices where the paper is silent or the extraction garbled (docs/kamali2017.md)
 * initial estimates: ``zero`` (default) or ``nominal`` (model matching of the
   delay-free, failure-free plant, see :func:`nominal_matching`).
 
+Robust modifications (``controller.modification``; docs/kamali2017.md, "Robust
+modifications"), applied to theta and to the integral term alike: ``sigma``
+(leak sigma Gamma_i theta_i, integral sigma I_i) and ``e_mod`` (leak
+nu |e| Gamma_i theta_i, integral nu |e| I_i), both integrated exactly over the
+step (exp(-a h) theta + phi(a h) delta theta); ``projection`` (each group
+theta_1 .. theta_M, then the integral vector, scaled back onto its ball after
+the update); ``dead_zone`` (no adaptation while |e_k| <= e0). ``none`` skips
+every branch: the law above bit for bit.
+
 The same kernel serves the baselines: adaptation frozen from step
 ``freeze_k`` on, and the fixed nominal model-matching law of eq. (14) with
 K_3 = 0 (``use_y`` puts y in place of e, no robust term, no adaptation).
 """
 from __future__ import annotations
 
+import math
 from collections import namedtuple
 from typing import List, Optional
 
@@ -56,7 +66,13 @@ ROBUST_NAMES = {'none': ROBUST_NONE, 'abs': ROBUST_ABS, 'signed': ROBUST_SIGNED}
 #: the controller's arrays and constants as one kernel argument
 CtrlBundle = namedtuple('CtrlBundle', 'zv zy phi gam theta offs integ sign_d gamma gamma_i '
                                       'robust boundary adapt_until use_y x2_e groups w vo '
-                                      'subs el yl')
+                                      'subs el yl mod mod_rate dead_zone bounds')
+
+#: robust modifications of the adaptive law (``controller.modification``, docs/kamali2017.md,
+#: "Robust modifications"): 0 is the law of eq. (43) unmodified
+MOD_NONE, MOD_SIGMA, MOD_E_MOD, MOD_PROJECTION, MOD_DEAD_ZONE = 0, 1, 2, 3, 4
+MOD_NAMES = {'none': MOD_NONE, 'sigma': MOD_SIGMA, 'e_mod': MOD_E_MOD,
+             'projection': MOD_PROJECTION, 'dead_zone': MOD_DEAD_ZONE}
 
 
 @njit
@@ -114,6 +130,94 @@ def _update_row(i, g, h, e_i, cb, P):
 
 
 @njit
+def _leak_factors(x):
+    """(exp(-x), (1 - exp(-x)) / x) for x >= 0: the exact step of z' = -a z + b over h, x = a h.
+
+    z(h) = exp(-a h) z(0) + h (1 - exp(-a h)) / (a h) b, with b held; (1, 1) at x = 0.
+    """
+    if x <= 0.0:
+        return 1.0, 1.0
+    return math.exp(-x), -math.expm1(-x) / x
+
+
+@njit
+def _update_row_leak(i, g, h, e_i, cb, P, a_th, a_in):
+    """:func:`_update_row` with a leak (sigma / e-modification) integrated exactly over h.
+
+    theta_i <- exp(-a_th h) theta_i + phi(a_th h) g omega_i, the integral likewise
+    with a_in and h |e_i| (or h e_i); phi(x) = (1 - exp(-x)) / x. The increment
+    g omega_i (h |e_i|) is the unmodified law's over h, held: the exact solution
+    of theta' = b - a theta with b = g omega_i / h held.
+    """
+    theta, offs, w, vo, integ, robust = cb.theta, cb.offs, cb.w, cb.vo, cb.integ, cb.robust
+    M = vo.shape[0]
+    o = offs[i]
+    d, f = _leak_factors(a_th * h)
+    gf = g * f
+    for c in range(P):
+        theta[o + c] = d * theta[o + c] + gf * w[c]
+    for c in range(i + 1, M):
+        theta[o + P + (c - i - 1)] = d * theta[o + P + (c - i - 1)] + gf * vo[c]
+    if robust != 0:
+        d, f = _leak_factors(a_in * h)
+        inc = h * abs(e_i) if robust == 1 else h * e_i
+        integ[i] = d * integ[i] + f * inc
+
+
+@njit
+def _project(theta, offs, integ, bounds):
+    """Scale each estimate group back onto its ball |.| <= bounds[g] when it left it.
+
+    Groups: rows theta_1 .. theta_M (bounds[0 .. M-1]), then the integral vector
+    (bounds[M]). The Euclidean projection onto a ball centred at 0.
+    """
+    M = offs.shape[0] - 1
+    for i in range(M):
+        acc = 0.0
+        for c in range(offs[i], offs[i + 1]):
+            acc += theta[c] * theta[c]
+        nrm = np.sqrt(acc)
+        if nrm > bounds[i]:
+            s = bounds[i] / nrm
+            for c in range(offs[i], offs[i + 1]):
+                theta[c] *= s
+    acc = 0.0
+    for i in range(integ.shape[0]):
+        acc += integ[i] * integ[i]
+    nrm = np.sqrt(acc)
+    if nrm > bounds[M]:
+        s = bounds[M] / nrm
+        for i in range(integ.shape[0]):
+            integ[i] *= s
+
+
+@njit
+def _modified_update(i, g, h, e_i, cb, P, en):
+    """Row i's update over h under the robust modification cb.mod (not MOD_NONE).
+
+    en = ||e|| held over h. sigma: leak sigma Gamma_i (integral: sigma); e-mod:
+    nu ||e|| Gamma_i (integral: nu ||e||); projection and dead zone: the plain
+    update here (:func:`_project` after all rows; the dead zone skips the call).
+    """
+    mod = cb.mod
+    if mod == 1:
+        _update_row_leak(i, g, h, e_i, cb, P, cb.mod_rate * cb.gamma[i], cb.mod_rate)
+    elif mod == 2:
+        a = cb.mod_rate * en
+        _update_row_leak(i, g, h, e_i, cb, P, a * cb.gamma[i], a)
+    else:
+        _update_row(i, g, h, e_i, cb, P)
+
+
+@njit
+def _norm(e):
+    acc = 0.0
+    for i in range(e.shape[0]):
+        acc += e[i] * e[i]
+    return np.sqrt(acc)
+
+
+@njit
 def kamali_step(k, dt, y, ym, r, cb, v):
     """One control step of eq. (35)-(37), (43). Writes cb.vo (M) and v (N); advances states.
 
@@ -128,9 +232,14 @@ def kamali_step(k, dt, y, ym, r, cb, v):
     over h (v_o,k and y_k held), and the regressor's x_1, x_2 blocks refreshed
     from the new filter states (e_k, r_k, 1 and v_o,k stay). subs = 1 is the
     one-step law: Euler over dt with omega_k held.
+
+    cb.mod != MOD_NONE applies the robust modification to every sub-step's
+    update (:func:`_modified_update`, :func:`_project`); the dead zone is
+    decided once, on e_k.
     """
     (zv, zy, phi, gam, theta, offs, integ, sign_d, gamma, gamma_i, robust, boundary,
-     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl) = cb
+     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl, mod, mod_rate, dead_zone,
+     bounds) = cb
     M = y.shape[0]
     nf = zv.shape[1]
     Mr = r.shape[0]
@@ -171,13 +280,27 @@ def kamali_step(k, dt, y, ym, r, cb, v):
     yin = el if x2_e else yl
     h = dt / subs
     tmp = np.empty(nf)
+    # robust modification (docs/kamali2017.md, "Robust modifications"): MOD_NONE skips it all
+    upd = adapting
+    en = 0.0
+    if mod != 0:
+        en = _norm(el)
+        if mod == 4 and en <= dead_zone:
+            upd = False                 # dead zone: no adaptation while ||e_k|| <= e0
     for sub in range(subs):
         if sub > 0:
             _filter_blocks(zv, zy, w)
-        if adapting:
-            for i in range(M):
-                e_i = el[i]
-                _update_row(i, -h * sign_d[i] * gamma[i] * e_i, h, e_i, cb, P)
+        if upd:
+            if mod == 0:
+                for i in range(M):
+                    e_i = el[i]
+                    _update_row(i, -h * sign_d[i] * gamma[i] * e_i, h, e_i, cb, P)
+            else:
+                for i in range(M):
+                    e_i = el[i]
+                    _modified_update(i, -h * sign_d[i] * gamma[i] * e_i, h, e_i, cb, P, en)
+                if mod == 3:
+                    _project(theta, offs, integ, bounds)
         # filters: exact ZOH step of the controllable canonical form of 1/Lambda(s)
         _filter_step(zv, zy, phi, gam, vo, yin, tmp)
     return adapting
@@ -207,10 +330,15 @@ def kamali_catch_up(k_next, n, dt, cb):
 
     h_a = n_a dt counts only the periods that still adapt (step < adapt_until),
     so the frozen baseline stops at the same step and the fixed law never adapts.
+    A robust modification (cb.mod) acts over the gap as over a step: the leak
+    (sigma, e_mod with |e| held) integrated exactly around the normalised
+    step, projection at the end of the gap, the dead zone decided on e = cb.el
+    (the error that starts the gap).
     Returns the number of adapting periods n_a.
     """
     (zv, zy, phi, gam, theta, offs, integ, sign_d, gamma, gamma_i, robust, boundary,
-     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl) = cb
+     adapt_until, use_y, x2_e, groups, w, vo, subs, el, yl, mod, mod_rate, dead_zone,
+     bounds) = cb
     M = zv.shape[0]
     nf = zv.shape[1]
     P = w.shape[0] - M
@@ -219,7 +347,13 @@ def kamali_catch_up(k_next, n, dt, cb):
         n_a = n
     if n_a < 0:
         n_a = 0
-    if n_a > 0:
+    upd = n_a > 0
+    en = 0.0
+    if mod != 0:
+        en = _norm(el)
+        if mod == 4 and en <= dead_zone:
+            upd = False                 # dead zone on the error that starts the gap
+    if upd:
         _filter_blocks(zv, zy, w)
         ha = n_a * dt
         for i in range(M):
@@ -229,8 +363,14 @@ def kamali_catch_up(k_next, n, dt, cb):
             for c in range(i + 1, M):
                 nw += vo[c] * vo[c]
             e_i = el[i]
-            _update_row(i, -ha * sign_d[i] * gamma[i] * e_i / (1.0 + ha * gamma[i] * nw), ha,
-                        e_i, cb, P)
+            g = -ha * sign_d[i] * gamma[i] * e_i / (1.0 + ha * gamma[i] * nw)
+            if mod == 0:
+                _update_row(i, g, ha, e_i, cb, P)
+            else:
+                # leak integrated exactly over the gap around the normalised step
+                _modified_update(i, g, ha, e_i, cb, P, en)
+        if mod == 3:
+            _project(theta, offs, integ, bounds)     # projection at the end of the gap
     yin = el if x2_e else yl
     tmp = np.empty(nf)
     for s in range(n * subs):
@@ -318,7 +458,9 @@ class KamaliController:
     def __init__(self, M: int, groups, Mr: int, lam, gamma, gamma_i, sign_d, dt_ns: int,
                  robust: str = 'abs', kind: str = 'adaptive', freeze_time: float = 0.0,
                  theta0: Optional[np.ndarray] = None, boundary: float = 0.0,
-                 substeps: int = 1):
+                 substeps: int = 1, modification: str = 'none',
+                 sigma: Optional[float] = None, e_mod_nu: Optional[float] = None,
+                 projection_bounds=None, dead_zone: Optional[float] = None):
         self.M = int(M)
         self.groups = np.asarray(groups, dtype=np.int64)
         self.Mr = int(Mr)
@@ -359,8 +501,41 @@ class KamaliController:
         self.vo = np.zeros(self.M)
         self.el = np.zeros(self.M)     # e and y of the last computed step (catch-up)
         self.yl = np.zeros(self.M)
+        self._set_modification(modification, sigma, e_mod_nu, projection_bounds, dead_zone)
         self.k = 0
         self._bundle: Optional[CtrlBundle] = None
+
+    def _set_modification(self, modification, sigma, e_mod_nu, projection_bounds,
+                          dead_zone) -> None:
+        """Check and store the robust modification (docs/kamali2017.md, "Robust modifications")."""
+        if modification not in MOD_NAMES:
+            raise ValueError(f'controller.modification: expected one of '
+                             f'{", ".join(MOD_NAMES)}, found {modification!r}')
+        self.modification = modification
+        self.mod = MOD_NAMES[modification]
+        self.mod_rate = 0.0
+        self.dead_zone = 0.0
+        self.bounds = np.zeros(self.M + 1)
+        need = {'sigma': ('controller.sigma', sigma), 'e_mod': ('controller.e_mod_nu', e_mod_nu),
+                'dead_zone': ('controller.dead_zone', dead_zone)}
+        if modification in need:
+            key, val = need[modification]
+            if val is None or not float(val) > 0.0 or not math.isfinite(float(val)):
+                raise ValueError(f'{key}: expected a float > 0 with controller.modification = '
+                                 f'{modification}, found {val!r}')
+            if modification == 'dead_zone':
+                self.dead_zone = float(val)
+            else:
+                self.mod_rate = float(val)
+        elif modification == 'projection':
+            b = None if projection_bounds is None else np.asarray(projection_bounds, float)
+            if b is None or b.shape != (self.M + 1,) or not np.all(b > 0.0) \
+                    or not np.all(np.isfinite(b)):
+                raise ValueError(f'controller.projection_bounds: expected {self.M + 1} floats '
+                                 f'> 0 (one per estimate group: {", ".join(self.estimate_names)})'
+                                 f' with controller.modification = projection, found '
+                                 f'{projection_bounds!r}')
+            self.bounds[:] = b
 
     @property
     def estimate_names(self) -> List[str]:
