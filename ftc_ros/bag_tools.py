@@ -756,9 +756,10 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
     ``scenario``) with ``sets`` applied, of ``kind`` (default: the scenario's).
     For every step k with a recorded plant/state, reference/state and
     actuators/command (first message per step), in step order, the controller
-    computes v_k from x_k, y_k, y_dot_k, r_k, y_m,k and its derivatives, as
-    the node does; a step differs where ``|v - v_rec| > atol + rtol |v_rec|``
-    (or one is NaN and the other not). Returns the counts, the first
+    computes v_k from x_k, y_k, y_dot_k (as measured: sensors/measured where the bag
+    has it, invalid samples held), r_k, y_m,k and its derivatives, as the node does;
+    a step differs where ``|v - v_rec| > atol + rtol |v_rec|`` (or one is NaN and the
+    other not). Returns the counts, the first
     differing step and the largest difference. The controller's state depends
     on every earlier step: the bag must start at step 0. Realtime bags: the
     controller used the newest reference it had, not necessarily reference k,
@@ -795,6 +796,23 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
         return np.asarray(a[rows], dtype=float)
 
     x, y, yd = (pick(pc, pi, ps, k) for k in ('x', 'y', 'y_dot'))
+    held = 0
+    if 'sensors/measured' in cols:
+        # the controller read sensors/measured (the sensor layer's output), not the truth:
+        # feed that, its invalid samples held as the node holds them
+        mc, consts, _ = cols['sensors/measured']
+        ms, mi = _first_per_step(mc)
+        if np.isin(steps, ms).all():
+            x, y, yd = (pick(mc, mi, ms, k) for k in ('x', 'y', 'y_dot'))
+            sensed = str(consts.get('sensed') or '')
+            z = {'x': x, 'y': y}.get(sensed)
+            if z is not None and 'valid' in mc:
+                from .core.sensors import SensorHold
+                valid = pick(mc, mi, ms, 'valid').astype(bool)
+                hold = SensorHold(z.shape[1])
+                for i in range(len(steps)):
+                    hold.apply(z[i], valid[i])
+                held = hold.held
     r, ym, ymd, ymdd = (pick(rc, ri, rs, k) for k in ('r', 'y_m', 'y_m_dot', 'y_m_ddot'))
     v_rec = pick(vc, vi, vs, 'effort')
     ctrl = system_of(scn).controller(scn, kind)
@@ -823,7 +841,7 @@ def check_controller(path: str | Path, sets: Sequence[str] = (), scenario: str |
         'mode': rec.get('mode') or ('offline' if info['custom_data'].get(META_SERIES)
                                     else guess_mode(p)),
         'steps': int(len(steps)), 'first_step': int(steps[0]), 'last_step': int(steps[-1]),
-        'contiguous': contiguous, 'atol': atol, 'rtol': rtol,
+        'contiguous': contiguous, 'atol': atol, 'rtol': rtol, 'held_samples': held,
         'differing_steps': int(len(bad_rows)), 'equal': not len(bad_rows),
         'max_abs_diff': float(finite[imax]) if finite.size else 0.0,
         'max_diff_step': int(steps[imax[0]]) if finite.size else None,

@@ -92,6 +92,14 @@ def _write_timings(timings: dict) -> None:
 
 def cmd_run(args) -> int:
     """Run a scenario offline, or through the node graph (lockstep / realtime)."""
+    if args.record_every != 1 and args.mode != 'offline':
+        print('ftc-ros run: --record-every: expected --mode offline (the live recorder '
+              'records every message)', file=sys.stderr)
+        return EXIT_USAGE
+    if args.record_every < 1:
+        print(f'ftc-ros run: --record-every: expected a whole number of steps >= 1, found '
+              f'{args.record_every}', file=sys.stderr)
+        return EXIT_USAGE
     if args.compose and args.mode == 'offline':
         print('ftc-ros run: --compose: expected --mode lockstep or realtime (offline runs no '
               'nodes)', file=sys.stderr)
@@ -132,7 +140,8 @@ def cmd_run(args) -> int:
         from .runner import run_offline_to
         timings: dict = {}
         metrics = run_offline_to(scn, out, baselines=not args.no_baselines, timings=timings,
-                                 compression=args.bag_compression or 'zstd')
+                                 compression=args.bag_compression or 'zstd',
+                                 record_every=args.record_every)
         _write_timings(timings)
     else:
         from .launch import run_graph
@@ -274,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the bag's chunk compression (default: zstd offline, about 3.5x "
                         'smaller; none in the graph modes, as ros2 bag record, so the '
                         "recorder's CPU stays with the loop)")
+    r.add_argument('--record-every', type=int, default=1, metavar='N',
+                   help='offline: record every N-th step in the bag (and every failure), so '
+                        "a long run's bag stays small; the report uses every step")
     r.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID for the graph (default: own)')
     r.add_argument('--inject-at', type=float, action='append', metavar='T',
                    help="graph modes: send the schedule's failure at T through the service")
@@ -288,10 +300,24 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--set', action='append', metavar='KEY=VALUE', default=[])
     c.set_defaults(func=cmd_check)
 
-    i = sub.add_parser('inject', help='inject a failure through the injector service')
-    i.add_argument('--actuator', required=True)
+    i = sub.add_parser('inject', help='inject an actuator or sensor failure through the '
+                                      'injector service')
+    target = i.add_mutually_exclusive_group(required=True)
+    target.add_argument('--actuator', help='the actuator that fails')
+    target.add_argument('--sensor', help='the measured signal that fails (y1, ... or x, ...)')
     i.add_argument('--mode', required=True, choices=[*MODE_NAMES[1:], MODE_NAMES[0]])
-    i.add_argument('--value', type=float, default=0.0)
+    i.add_argument('--value', type=float, default=None,
+                   help="the mode's parameter (stuck value, factor, tau, rate, bias, drift "
+                        "per s, scale, noise sd, garbage min, delay or sample period in steps)")
+    i.add_argument('--value2', type=float, default=0.0, help='garbage: the upper bound')
+    i.add_argument('--inner', default=None, choices=MODE_NAMES[1:],
+                   help='--mode intermittent: the mode switched on and off')
+    i.add_argument('--period', type=float, default=0.0, help='intermittent: period (s)')
+    i.add_argument('--duty', type=float, default=0.0, help='intermittent: on share, (0, 1]')
+    i.add_argument('--random', action='store_true',
+                   help='intermittent: each period on with probability duty (seeded)')
+    i.add_argument('--seed', type=int, default=0,
+                   help="random draws' seed (0: the scenario's faults.seed)")
     i.add_argument('--at', type=float, help='simulated time (default: now)')
     i.add_argument('--duration', type=float, default=0.0)
     i.add_argument('--force', action='store_true')

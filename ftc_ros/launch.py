@@ -226,35 +226,61 @@ class Graph:
                 codes[name] = p.wait()
 
 
+#: the parallel-list schedules a scenario may hold: (prefix, the key naming the targets)
+_SCHEDULES = (('failures', 'failures.actuators'), ('sensor_faults', 'sensor_faults.signals'))
+
+
 def _moved_failures(scn, inject_at: Sequence[float]):
-    """Split the schedule: failures at the given times go through the service instead."""
-    keep, moved = [], []
-    for f in scn.failures:
-        if any(abs(f.start_time - t) < 1e-9 for t in inject_at):
-            moved.append(f)
-        else:
-            keep.append(f)
-    missing = [t for t in inject_at if not any(abs(f.start_time - t) < 1e-9 for f in scn.failures)]
+    """Split the schedules: faults at the given times go through the service instead.
+
+    Returns (kept row indices per schedule prefix, the moved faults as (prefix, spec)).
+    """
+    sched = {'failures': list(scn.failures),
+             'sensor_faults': list(getattr(scn, 'sensor_faults', []))}
+    keep = {prefix: [] for prefix in sched}
+    moved = []
+    for prefix, specs in sched.items():
+        for i, f in enumerate(specs):
+            if any(abs(f.start_time - t) < 1e-9 for t in inject_at):
+                moved.append((prefix, f))
+            else:
+                keep[prefix].append(i)
+    times = [f.start_time for specs in sched.values() for f in specs]
+    missing = [t for t in inject_at if not any(abs(x - t) < 1e-9 for x in times)]
     if missing:
         raise GraphError(f'--inject-at: no scheduled failure at t = {missing} (times: '
-                         f'{[f.start_time for f in scn.failures]})')
+                         f'{times})')
     return keep, moved
 
 
 def _schedule_params(scn, keep) -> Dict[str, object]:
+    """The scenario's parameters with only the kept rows of each schedule's lists."""
     p = dict(scn.params)
-    names = scn.actuator_names
-    if keep:
-        p['failures.actuators'] = [names[f.actuator] for f in keep]
-        p['failures.modes'] = [MODE_NAMES[f.mode] for f in keep]
-        p['failures.values'] = [float(f.value) for f in keep]
-        p['failures.times'] = [float(f.start_time) for f in keep]
-        p['failures.durations'] = [float(f.duration) for f in keep]
-    else:
-        for key in list(p):
-            if key.startswith('failures.'):
-                p[key] = None
+    for prefix, target_key in _SCHEDULES:
+        rows = keep.get(prefix, [])
+        n = len(p.get(target_key) or [])
+        for key in [k for k in p if k.startswith(prefix + '.')]:
+            val = p[key]
+            if isinstance(val, (list, tuple)) and len(val) == n:
+                p[key] = [val[i] for i in rows] if rows else None
     return p
+
+
+def _inject_request(scn, prefix: str, f):
+    """The InjectFailure request that schedules a moved fault at its own time."""
+    from ftc_msgs.srv import InjectFailure
+    req = InjectFailure.Request(mode=int(f.mode), value=float(f.value),
+                                start_time=float(f.start_time), duration=float(f.duration),
+                                now=False, force=False, inner_mode=int(f.inner),
+                                period=float(f.period), duty=float(f.duty),
+                                random=bool(f.random), seed=int(f.seed))
+    if prefix == 'sensor_faults':
+        req.target = InjectFailure.Request.TARGET_SENSOR
+        req.sensor = scn.sensor_names[f.signal]
+        req.value2 = float(f.value2)
+    else:
+        req.actuator = scn.actuator_names[f.actuator]
+    return req
 
 
 def _override_text(value) -> str:
@@ -405,18 +431,17 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         t_matched = time.monotonic()
         start_pub.publish(String(data='start'))
         client = node.create_client(InjectFailure, '/failure_injector/inject')
-        for f in moved:
+        for prefix, f in moved:
             if not client.wait_for_service(timeout_sec=10.0):
                 raise GraphError('failure_injector/inject service not available')
-            req = InjectFailure.Request(actuator=scn.actuator_names[f.actuator], mode=f.mode,
-                                        value=float(f.value), start_time=float(f.start_time),
-                                        duration=float(f.duration), now=False, force=False)
+            req = _inject_request(scn, prefix, f)
             fut = client.call_async(req)
             ex.spin_until_future_complete(fut, timeout_sec=10.0)
             resp = fut.result()
             if resp is None or not resp.accepted:
                 raise GraphError(f'inject refused: {resp.message if resp else "no answer"}')
-            injected.append({'actuator': req.actuator, 'mode': MODE_NAMES[f.mode],
+            injected.append({'actuator': req.actuator or req.sensor, 'mode': MODE_NAMES[f.mode],
+                             'target': 'sensor' if req.sensor else 'actuator',
                              'value': f.value, 'start_time': f.start_time,
                              'message': resp.message, 'at_step': state['last']})
         limit = wall_limit or max(120.0, 20.0 * scn.duration)

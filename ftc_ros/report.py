@@ -2,16 +2,19 @@
 
 :func:`write_report` writes into a folder
 
-* ``outputs.png``   plant outputs y_i against the reference-model outputs y_m,i,
+* ``outputs.png``   plant outputs y_i against the reference-model outputs y_m,i (and,
+  with sensor faults, the measured y_i the controller read),
 * ``error.png``     tracking-error norm ||e|| (log scale) with the baselines overlaid,
-* ``states.png``    plant states,
+* ``states.png``    plant states (measured too where the sensor layer acts on x),
 * ``inputs.png``    commanded (v) and applied (u) input of every actuator,
 * ``estimates.png`` norms of the parameter-estimate groups,
 * ``timing.png``    latency and missed periods (realtime runs only),
+* ``variants.png``  ||theta|| and ||e|| of this run and each ``report.variants`` run,
 * ``metrics.json``  the metrics of :func:`compute_metrics` (and of every baseline),
 
 and returns the metrics dict. Every time axis marks the failure events (dotted
-vertical lines with a label such as ``u12 stuck -1.0 @ 60 s``) and, for a diverged
+vertical lines with a label such as ``u12 stuck -1.0 @ 60 s`` or ``sensor y1 bias
+0.05 @ 150 s``) and, for a diverged
 run, the end of the run (red line). Curves are drawn from each pixel column's
 first, last, lowest and highest sample (:class:`EnvelopeLine`), so short spikes
 stay visible while a 400 000-step run plots in well under a second per figure.
@@ -54,14 +57,17 @@ DEFAULT_THRESHOLDS: dict[str, object] = {
 }
 #: Names of the figures :func:`write_report` writes (timing only for realtime results).
 FIGURES = ('outputs.png', 'error.png', 'states.png', 'inputs.png', 'estimates.png',
-           'timing.png')
+           'timing.png', 'variants.png')
 
 _DPI = 110
 _FAIL_COLOR = '0.35'
 _DIVERGED_COLOR = 'red'
 _MAIN_COLOR = 'C0'
 _MODEL_COLOR = 'C1'
-_NO_VALUE_MODES = ('healthy', 'float')
+_NO_VALUE_MODES = ('healthy', 'float', 'dropout')
+#: what the controller read (sensors/measured), drawn under the true signal
+_MEASURED_COLOR = 'C2'
+
 _BASELINE_COLORS = ('C1', 'C2', 'C4', 'C5', 'C6', 'C8', 'C9')
 
 
@@ -138,10 +144,21 @@ def _fmt_value(v: float) -> str:
 
 
 def failure_label(f: FailureRecord) -> str:
-    """Short label of a failure event, e.g. ``'u12 stuck -1.0 @ 60 s'``."""
-    parts = [str(f.actuator), str(f.mode)]
+    """Short label of a failure event, e.g. ``'u12 stuck -1.0 @ 60 s'``.
+
+    Sensor faults and wrappers: ``'sensor y1 bias 0.05 @ 50 s'``,
+    ``'u21 intermittent stuck 0.5 @ 80 s'``.
+    """
+    sensor = getattr(f, 'target', 'actuator') == 'sensor'
+    parts = (['sensor'] if sensor else []) + [str(f.actuator), str(f.mode)]
+    inner = getattr(f, 'inner', '') or ''
+    if inner and f.mode == 'intermittent':
+        parts.append(inner)
+    mode = inner or f.mode
     value = f.applied_value if f.mode == 'lock' else f.value
-    if f.mode not in _NO_VALUE_MODES and _as_float(value) is not None:
+    if sensor and mode == 'stuck':
+        value = None                # a stuck sensor holds its own value
+    if mode not in _NO_VALUE_MODES and _as_float(value) is not None:
         parts.append(_fmt_value(float(value)))
     label = ' '.join(parts) + f' @ {_fmt_t(f.t)} s'
     if f.duration and f.duration > 0:
@@ -527,6 +544,8 @@ def compute_metrics(result: RunResult, thresholds: Mapping[str, object] | None =
     m['final_error'] = _as_float(en[-1]) if k else None
     fin = en[np.isfinite(en)]
     m['rms_error'] = float(np.sqrt(np.mean(fin ** 2))) if fin.size else None
+    # max ||theta|| over the second half against the first (drift: docs, "Noise")
+    m['estimate_growth'] = estimate_growth(result)
     timing = _timing_metrics(result)
     if timing is not None:
         m['timing'] = timing
@@ -683,6 +702,23 @@ def _fig_legend(fig: Figure, ax) -> None:
                    frameon=False)
 
 
+def _measured_curve(ax, result: RunResult, field: str, i: int, color: str | None = None) -> None:
+    """The measured samples of ``field``[i] (what the controller read), under the true curve.
+
+    Drawn thin, only when the run had sensor faults (gaps where a sample was invalid).
+    """
+    if result.sensed != field or not result.has_sensor_faults:
+        return
+    m = _cols(result.measured, result.steps)
+    if i >= m.shape[1]:
+        return
+    names = list(result.sensor_names or [])
+    what = names[i] if i < len(names) else f'{field}{i + 1}'
+    curve(ax, result.t, m[:, i], color=color or _MEASURED_COLOR, lw=0.7, alpha=0.55,
+          zorder=1, label=f'measured {what} (sensors/measured)' if color is None else
+          '_nolegend_')
+
+
 def plot_outputs(result: RunResult, path: str) -> None:
     """``outputs.png``: one panel per output channel, y_i and y_m,i against t."""
     k = result.steps
@@ -697,6 +733,7 @@ def plot_outputs(result: RunResult, path: str) -> None:
     for i, ax in enumerate(axes[:y.shape[1]]):
         curve(ax, result.t, y[:, i], color=_MAIN_COLOR, lw=1.4,
                 label='plant output $y_i$')
+        _measured_curve(ax, result, 'y', i)
         if i < ym.shape[1]:
             curve(ax, result.t, ym[:, i], color=_MODEL_COLOR, lw=1.2, ls='--',
                     label='reference-model output $y_{m,i}$')
@@ -764,6 +801,7 @@ def plot_states(result: RunResult, path: str) -> None:
     for ax, g in zip(axes, groups, strict=False):
         for c, i in enumerate(g):
             curve(ax, result.t, x[:, i], color=f'C{c}', lw=1.2, label=names[i])
+            _measured_curve(ax, result, 'x', i, color=f'C{c}' if len(g) > 1 else None)
         if len(g) == 1:
             ax.set_ylabel(names[g[0]])
         elif g:
@@ -777,7 +815,7 @@ def _failed_spans(result: RunResult, actuator: str, t_end: float) -> list[tuple[
     spans = []
     start = None
     for f in _sorted_failures(result):
-        if f.actuator != actuator:
+        if f.actuator != actuator or getattr(f, 'target', 'actuator') != 'actuator':
             continue
         if start is not None:
             spans.append((start, f.t))
@@ -844,6 +882,155 @@ def plot_estimates(result: RunResult, path: str) -> None:
     ax.set_ylabel('||estimate||')
     _legend(ax, loc='best', ncol=min(max(est.shape[1], 1), 4))
     _finish_time_axes(axes, ncols, result, t_div)
+    _save(fig, path)
+
+
+def estimate_total(result: RunResult) -> np.ndarray:
+    """||theta|| of all estimate groups together at every step (sqrt of the sum of squares)."""
+    est = _cols(result.estimate_norms, result.steps)
+    return np.sqrt(np.sum(est ** 2, axis=1)) if est.shape[1] else np.zeros(result.steps)
+
+
+def estimate_growth(result: RunResult) -> float | None:
+    """The drift ratio: max ||theta|| over [T/2, T] / max over [0, T/2] (None: no estimates).
+
+    The drift test of the long noisy runs (docs): bounded means <= 1.05.
+    """
+    tot = estimate_total(result)
+    k = tot.shape[0]
+    if k < 2 or not _cols(result.estimate_norms, k).shape[1]:
+        return None
+    first, second = tot[:k // 2], tot[k // 2:]
+    a, b = _finite_max(first), _finite_max(second)
+    if a is None or b is None or a == 0:
+        return None
+    return float(b / a)
+
+
+#: drift test of the long noisy runs (docs/kamali2017.md): growth <= this is "bounded"
+GROWTH_BOUNDED = 1.05
+
+
+def _window_s(result: RunResult) -> float:
+    """The moving window of the variants' tracking panel: 5 s, at most 1/100 of the run.
+
+    Rounded to 1, 2 or 5 times a power of ten, and never under 10 steps.
+    """
+    t = np.asarray(result.t, dtype=float)
+    span = float(t[-1] - t[0]) if t.size > 1 else float(result.dt)
+    w = max(min(5.0, span / 100.0 * 1.001), 10.0 * float(result.dt), 1e-9)
+    p = 10.0 ** math.floor(math.log10(w))
+    return max((m * p for m in (1.0, 2.0, 5.0, 10.0) if m * p <= w * (1 + 1e-9)), default=p)
+
+
+def moving_rms(t, y, window: float, hop: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RMS of ``y`` over the preceding ``window`` seconds, every ``hop`` s (default window/4).
+
+    (times, values): each value is the RMS of the finite samples with t in
+    (tau - window, tau] (fewer at the start of the run), from a cumulative sum
+    of y^2, so any sampling (decimated, gaps) is fine. NaN where a window holds
+    no finite sample. Cost: one pass over ``y`` plus two searches per point.
+    """
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if t.size == 0:
+        return np.zeros(0), np.zeros(0)
+    hop = window / 4.0 if hop is None else hop
+    ok = np.isfinite(y)
+    c = np.concatenate([[0.0], np.cumsum(np.where(ok, y * y, 0.0))])
+    n = np.concatenate([[0], np.cumsum(ok)])
+    tau = np.arange(t[0] + hop, t[-1] + 0.5 * hop, hop) if t[-1] > t[0] else t[-1:]
+    tau[-1:] = np.minimum(tau[-1:], t[-1])
+    hi = np.searchsorted(t, tau, side='right')
+    lo = np.searchsorted(t, tau - window, side='right')
+    cnt = n[hi] - n[lo]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        val = np.sqrt(np.maximum(c[hi] - c[lo], 0.0) / cnt)
+    return tau, np.where(cnt > 0, val, np.nan)
+
+
+def tracking_floor(result: RunResult, t_from: float | None = None) -> float | None:
+    """RMS of ||e|| over t >= ``t_from`` (default: the last quarter of the run).
+
+    None without finite samples there.
+    """
+    if result.steps == 0:
+        return None
+    t = np.asarray(result.t, dtype=float)
+    if t_from is None:
+        t_from = t[-1] - 0.25 * (t[-1] - t[0])
+    en = result.e_norm
+    m = (t >= t_from) & np.isfinite(en)
+    return float(np.sqrt(np.mean(en[m] ** 2))) if m.any() else None
+
+
+def plot_variants(result: RunResult, variants: Mapping[str, RunResult], path: str) -> None:
+    """``variants.png``: ||theta|| (all groups) and the moving RMS of ||e||, per run.
+
+    This run and each ``report.variants`` run: the comparison the long noisy runs
+    are about. Top: ||theta|| of all estimate groups together (log), with T/2
+    marked; the legend gives each run's :func:`estimate_growth` (max over
+    [T/2, T] / max over [0, T/2]) and calls it bounded when <= 1.05. Bottom: the
+    RMS of ||e|| over a moving window of a few seconds (:func:`moving_rms`; the raw
+    ||e|| of millions of steps would be a solid band), and each run's tracking
+    floor (:func:`tracking_floor`: RMS of ||e|| over the last quarter of the longest run,
+    the same window for every run; none for a run that did not end ok) in the legend.
+    """
+    t_div = _end_marker(result)
+    win = _window_s(result)
+    fig, axes, ncols = _panels(2, what='estimate norm ||theta|| and tracking error ||e||: '
+                                       'this run and the report.variants runs',
+                               result=result, t_div=t_div, row_h=3.3)
+    runs = [(f'{result.controller} (this run)', result), *variants.items()]
+    t0 = float(result.t[0]) if result.steps else 0.0
+    # the floor's window: the last quarter of the longest run, the same for every run
+    t1 = max([float(r.t[-1]) for _, r in runs if r.steps] or [1.0])
+    span = t1 - t0
+    t_floor = t1 - 0.25 * span
+    for j, (name, run) in enumerate(runs):
+        if run.steps == 0:
+            continue
+        color = 'black' if j == 0 else f'C{(j - 1) % 10}'
+        lw = 1.5 if j == 0 else 1.1
+        g = estimate_growth(run)
+        facts = []
+        if g is not None:
+            verdict = 'bounded' if g <= GROWTH_BOUNDED else f'> {GROWTH_BOUNDED:g}, grows'
+            facts.append(f'growth {g:#.3g}'.rstrip('.') + ': ' + verdict)
+        fl = tracking_floor(run, t_floor) if run.status == STATUS_OK else None
+        if fl is not None:
+            facts.append(f'floor {fl:.2g}')
+        end = _end_marker(run)
+        if run.status != STATUS_OK:
+            at = end if end is not None else float(run.t[-1])
+            facts.append(f'{run.status} at {_fmt_num(at, 4)} s')
+        lab = name + (' \u2014 ' + ', '.join(facts) if facts else '')
+        curve(axes[0], run.t, np.clip(estimate_total(run), LOG_FLOOR, None), color=color,
+              lw=lw, label=lab)
+        tau, rms = moving_rms(run.t, run.e_norm, win)
+        axes[1].plot(tau, np.clip(rms, LOG_FLOOR, None), color=color, lw=lw)
+        if end is not None and run is not result:
+            tot = estimate_total(run)
+            tot = tot[np.isfinite(tot)]
+            if tot.size:
+                axes[0].plot([end], [max(float(tot[-1]), LOG_FLOOR)], 'x', color=color, ms=7)
+    if result.steps > 1:
+        tm = t0 + 0.5 * span            # T/2 of the full-length runs (their growth's split)
+        for ax in axes:
+            ax.axvline(tm, color='0.55', ls='--', lw=0.9, zorder=1)
+        axes[0].text(tm, 0.98, ' T/2 ', transform=axes[0].get_xaxis_transform(), ha='left',
+                     va='top', fontsize=7, color='0.35')
+    axes[0].set_yscale('log')
+    axes[0].set_ylabel('||theta|| (all groups)')
+    axes[1].set_yscale('log')
+    axes[1].set_ylabel(f'RMS of ||e|| over the\npreceding {_fmt_num(win, 3)} s')
+    handles, labels = axes[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc='outside lower center', ncol=1, fontsize=8,
+                   frameon=False, title=f'growth = max ||theta|| over [T/2, T] / over [0, T/2] '
+                   f'(bounded: <= {GROWTH_BOUNDED:g}); floor = RMS of ||e|| over '
+                   f'[{_fmt_num(t_floor, 4)}, {_fmt_num(t1, 4)}] s', title_fontsize=8)
+    _finish_time_axes(axes, ncols, result, t_div, t_max=t1)
     _save(fig, path)
 
 
@@ -969,11 +1156,14 @@ class ReportJob:
 
     def __init__(self, result: RunResult, out_dir, *,
                  baselines: Mapping[str, RunResult] | None = None,
-                 thresholds: Mapping[str, object] | None = None, processes: int = 1):
+                 thresholds: Mapping[str, object] | None = None, processes: int = 1,
+                 variants: Mapping[str, RunResult] | None = None):
         self.result = result
         self.out_dir = os.fspath(out_dir)
         os.makedirs(self.out_dir, exist_ok=True)
-        self.baselines = dict(baselines or {})
+        variants = dict(variants or {})
+        # variants are compared like baselines (error.png, metrics), and get their own figure
+        self.baselines = {**dict(baselines or {}), **variants}
         self.th = _thresholds(thresholds)
         baselines = self.baselines
         th = self.th
@@ -990,6 +1180,8 @@ class ReportJob:
             jobs += list(system.report_figures(result, baselines))
         if _has_timing(result):
             jobs.append(('timing.png', lambda p: plot_timing(result, p)))
+        if variants:
+            jobs.append(('variants.png', lambda p: plot_variants(result, variants, p)))
         self.jobs = [(name, job, os.path.join(self.out_dir, name)) for name, job in jobs]
         self._pool = self._async = None
         n = min(int(processes), len(self.jobs))

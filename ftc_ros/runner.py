@@ -23,14 +23,32 @@ def run_baselines(scn) -> Dict[str, RunResult]:
     return out
 
 
+def variant_scenarios(scn) -> Dict[str, object]:
+    """The scenarios of ``report.variants`` by label, each built (and so checked) in full."""
+    out = {}
+    for label, over in getattr(scn, 'variants', []) or []:
+        out[label] = scn.with_params({**over, 'report.variants': None})
+    return out
+
+
+def run_variants(scn, built: Dict[str, object] | None = None) -> Dict[str, RunResult]:
+    """The comparison runs of ``report.variants``, offline, by label."""
+    built = variant_scenarios(scn) if built is None else built
+    return {label: run_offline_any(v) for label, v in built.items()}
+
+
 def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int = 1,
-              timings: dict | None = None, compression: str = 'zstd') -> dict:
+              timings: dict | None = None, compression: str = 'zstd',
+              record_every: int = 1, variants=None) -> dict:
     """Bag to ``out/bag``, report to ``out/report``; returns the metrics.
 
     ``processes`` > 1: the figures are drawn by that many forked processes while
     this one writes the bag (call it with no other thread running). ``timings``:
     filled with the wall time (s) of ``bag`` and ``report`` (the wait after the bag).
     ``compression``: the bag's chunks, ``none`` (as ``ros2 bag record``) or ``zstd``.
+    ``record_every``: the bag keeps every n-th step (the report all of them).
+    ``variants``: the ``report.variants`` runs by label (drawn with the baselines and in
+    ``variants.png``).
     """
     import time
     timings = {} if timings is None else timings
@@ -39,13 +57,15 @@ def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int 
     from .report import ReportJob
     out = Path(out)
     report = ReportJob(result, out / 'report', baselines=baselines or None,
-                       thresholds={'recovery': scn.recovery_threshold}, processes=processes)
+                       thresholds={'recovery': scn.recovery_threshold}, processes=processes,
+                       variants=variants or None)
     # the bag records the parameters the run used (file plus --set), as a params file
     text = f'# {scn.file} as run\n' + to_params_yaml({k: v for k, v in scn.params.items()
                                                       if v is not None})
     t0 = time.perf_counter()
     write_result(result, out / 'bag', scenario_text=text, provenance=provenance_info(),
-                 compression=None if compression == 'none' else compression)
+                 compression=None if compression == 'none' else compression,
+                 every=record_every)
     t1 = time.perf_counter()
     metrics = report.wait()
     timings['bag'] = t1 - t0
@@ -55,8 +75,8 @@ def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int 
 
 def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True,
                    parallel: bool | None = None, timings: dict | None = None,
-                   compression: str = 'zstd') -> dict:
-    """``ftc-ros run --mode offline``: main run + baselines, bag and report.
+                   compression: str = 'zstd', record_every: int = 1) -> dict:
+    """``ftc-ros run --mode offline``: main run + baselines and variants, bag and report.
 
     Where this process may use more than one CPU (``parallel=None``: see
     :func:`ftc_ros.cpus.usable_cpus`), the baselines run in a thread beside the
@@ -79,12 +99,15 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
     if parallel is None:
         parallel = cpus > 1
     base: Dict[str, RunResult] = {}
+    var: Dict[str, RunResult] = {}
     failed: list = []
+    built = variant_scenarios(scn) if baselines else {}    # a bad variant stops us now
 
     def baseline_thread() -> None:
         try:
             if baselines:
                 base.update(run_baselines(scn))
+                var.update(run_variants(scn, built))
             # what the bag and the report need next, loaded while the main run goes on
             # (the ROS type store alone takes ~0.9 s to import)
             from .bag import typestore
@@ -109,7 +132,9 @@ def run_offline_to(scn, out: Path, baselines: bool = True, progress: bool = True
             raise failed[0]
     elif baselines:
         base = run_baselines(scn)
+        var = run_variants(scn, built)
     timings['engine'] = t1 - t0
     timings['baselines'] = time.perf_counter() - t1
     return write_run(res, scn, out, base, processes=min(cpus, 2) if parallel else 1,
-                     timings=timings, compression=compression)
+                     timings=timings, compression=compression, record_every=record_every,
+                     variants=var)

@@ -19,13 +19,33 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from .core.actuators import MODE_ALIASES, LOSS_OF_EFFECTIVENESS, FailureSpec, mode_from_name
+from .core.actuators import MODE_ALIASES, FailureSpec, mode_from_name
+from .core.codes import SOURCE_SCHEDULE, TARGET_ACTUATOR, TARGET_SENSOR
+from .core.faults import FaultError, check_fault
 from .core.expr import ExprError, Signal
 from .params import Field, ParamsError, apply_overrides, load_params_file
 
 BIG = 1.0e9
 
 _MODES = sorted(MODE_ALIASES)
+
+
+def _wrapper_fields(prefix: str, count) -> Dict[str, Field]:
+    """The optional parallel lists of intermittent faults and seeds (actuators and sensors)."""
+    return {
+        f'{prefix}.inner_modes': Field('str[]', required=False, default=None, size=count,
+                                       choices=['', *_MODES],
+                                       doc='mode intermittent: the mode switched ("" otherwise)'),
+        f'{prefix}.periods': Field('float[]', required=False, default=None, size=count,
+                                   min=0.0, doc='mode intermittent: period (s)'),
+        f'{prefix}.duties': Field('float[]', required=False, default=None, size=count,
+                                  doc='mode intermittent: on share of a period, (0, 1]'),
+        f'{prefix}.random': Field('bool[]', required=False, default=None, size=count,
+                                  doc='mode intermittent: each period on with probability duty'),
+        f'{prefix}.seeds': Field('int[]', required=False, default=None, size=count, min=0,
+                                 doc='random draws: the seed (0 = faults.seed)'),
+    }
+
 
 #: the failure schedule: parallel lists, the same keys for every system
 FAILURE_SCHEMA: Dict[str, Field] = {
@@ -41,10 +61,40 @@ FAILURE_SCHEMA: Dict[str, Field] = {
     'failures.durations': Field('float[]', required=False, default=None, min=0.0,
                                 size=lambda p: _nfail(p),
                                 doc='scheduled failures: durations (s, 0 = permanent)'),
+    **_wrapper_fields('failures', lambda p: _nfail(p)),
+    'sensor_faults.signals': Field('str[]', required=False, default=None,
+                                   doc='scheduled sensor faults: measured signal names'),
+    'sensor_faults.modes': Field('str[]', required=False, default=None,
+                                 size=lambda p: _nsens(p), choices=_MODES,
+                                 doc='scheduled sensor faults: modes'),
+    'sensor_faults.values': Field('float[]', required=False, default=None,
+                                  size=lambda p: _nsens(p),
+                                  doc="scheduled sensor faults: values (the modes' parameters)"),
+    'sensor_faults.values2': Field('float[]', required=False, default=None,
+                                   size=lambda p: _nsens(p),
+                                   doc='scheduled sensor faults: garbage upper bounds'),
+    'sensor_faults.times': Field('float[]', required=False, default=None, min=0.0,
+                                 size=lambda p: _nsens(p),
+                                 doc='scheduled sensor faults: start times (s)'),
+    'sensor_faults.durations': Field('float[]', required=False, default=None, min=0.0,
+                                     size=lambda p: _nsens(p),
+                                     doc='scheduled sensor faults: durations (s, 0 = permanent)'),
+    **_wrapper_fields('sensor_faults', lambda p: _nsens(p)),
+    'faults.seed': Field('int', required=False, default=0, min=0,
+                         doc='seed of the random faults (noise, garbage, random intermittent)'),
+    'report.variants': Field('str[]', required=False, default=None,
+                             doc='comparison runs: each "KEY=VALUE; KEY=VALUE" overrides, run '
+                                 'offline beside the main run, drawn like the baselines and '
+                                 'in variants.png'),
 }
 
 def _nfail(p: dict) -> int:
     names = p.get('failures.actuators')
+    return len(names) if names else 0
+
+
+def _nsens(p: dict) -> int:
+    names = p.get('sensor_faults.signals')
     return len(names) if names else 0
 
 
@@ -60,26 +110,126 @@ def parse_signal(expr: str, key: str, file: str) -> Signal:
         raise ScenarioError(f'{file}: {key}: expected an expression in t, found {expr!r}: {exc}')
 
 
+def _schedule(p: Dict[str, object], prefix: str, what: str, names: Sequence[str],
+              target: int, file: str, force: bool = False):
+    """Rows of one parallel-list schedule, checked.
+
+    Each row: (index, mode, value, start, duration, value2, inner, period, duty, random, seed).
+    """
+    items = p[f'{prefix}.{what}'] or []
+    need = [f'{prefix}.modes', f'{prefix}.times']
+    if target == TARGET_ACTUATOR:
+        need.append(f'{prefix}.values')
+    for key in need:
+        if items and p[key] is None:
+            raise ScenarioError(f'{file}: {key}: expected {len(items)} entries (one per '
+                                f'{"failure" if target == TARGET_ACTUATOR else "fault"}), '
+                                f'found missing')
+    kind = 'actuators' if target == TARGET_ACTUATOR else 'measured signals'
+
+    def col(key, i, default):
+        vals = p.get(f'{prefix}.{key}')
+        return vals[i] if vals else default
+    rows = []
+    for i, name in enumerate(items):
+        if name not in names:
+            raise ScenarioError(f'{file}: {prefix}.{what}[{i}]: expected one of the {kind} '
+                                f'{", ".join(names)}, found {name!r}')
+        mode = mode_from_name(p[f'{prefix}.modes'][i])
+        inner_name = col('inner_modes', i, '')
+        inner = mode_from_name(inner_name) if inner_name else 0
+        row = (names.index(name), mode, col('values', i, None), p[f'{prefix}.times'][i],
+               col('durations', i, 0.0), col('values2', i, 0.0), inner,
+               col('periods', i, 0.0), col('duties', i, 0.0), bool(col('random', i, False)),
+               int(col('seeds', i, 0)))
+        try:
+            check_fault(target, mode, row[2], row[5], inner, row[7], row[8], row[9], row[3],
+                        row[4])
+        except FaultError as exc:
+            key = {'inner_mode': 'inner_modes', 'period': 'periods', 'duty': 'duties',
+                   'start_time': 'times', 'duration': 'durations', 'value': 'values',
+                   'value2': 'values2', 'mode': 'modes', 'target': what}.get(exc.field,
+                                                                             exc.field)
+            raise ScenarioError(f'{file}: {prefix}.{key}[{i}]: {exc.text}')
+        rows.append(row)
+    return rows
+
+
 def parse_failures(p: Dict[str, object], names: Sequence[str], file: str) -> List[FailureSpec]:
     """The failure schedule (parallel lists ``failures.*``) as FailureSpecs, checked."""
-    failures = []
-    fa = p['failures.actuators'] or []
-    for key in ('failures.modes', 'failures.values', 'failures.times'):
-        if fa and p[key] is None:
-            raise ScenarioError(f'{file}: {key}: expected {len(fa)} entries (one per failure), '
-                                f'found missing')
-    for i, act in enumerate(fa):
-        if act not in names:
-            raise ScenarioError(f'{file}: failures.actuators[{i}]: expected one of '
-                                f'{", ".join(names)}, found {act!r}')
-        mode = mode_from_name(p['failures.modes'][i])
-        val = p['failures.values'][i]
-        if mode == LOSS_OF_EFFECTIVENESS and not 0.0 < val < 1.0:
-            raise ScenarioError(f'{file}: failures.values[{i}]: expected a loss-of-effectiveness '
-                                f'factor in (0, 1), found {val}')
-        dur = p['failures.durations'][i] if p['failures.durations'] else 0.0
-        failures.append(FailureSpec(names.index(act), mode, val, p['failures.times'][i], dur))
-    return failures
+    return [FailureSpec(j, mode, val, t, dur, SOURCE_SCHEDULE, inner, per, duty, rnd, seed)
+            for j, mode, val, t, dur, _, inner, per, duty, rnd, seed in
+            _schedule(p, 'failures', 'actuators', names, TARGET_ACTUATOR, file)]
+
+
+def parse_sensor_faults(p: Dict[str, object], names: Sequence[str], file: str):
+    """The sensor-fault schedule (parallel lists ``sensor_faults.*``) as SensorSpecs, checked.
+
+    ``names``: the measured signals the sensor layer acts on (the system's
+    ``sensor_names``). Assumption refusals (a permanent stuck sensor, scale <= 0)
+    are the checker's (``ftc-ros check``, ``--force``), not the loader's.
+    """
+    from .core.sensors import SensorSpec
+    return [SensorSpec(j, mode, 0.0 if val is None else val, t, dur, SOURCE_SCHEDULE, v2, inner,
+                       per, duty, rnd, seed)
+            for j, mode, val, t, dur, v2, inner, per, duty, rnd, seed in
+            _schedule(p, 'sensor_faults', 'signals', names, TARGET_SENSOR, file)]
+
+
+def parse_variants(p: Dict[str, object], schema, file: str) -> List[tuple]:
+    """``report.variants`` as (label, overrides dict) pairs, each checked against ``schema``.
+
+    An entry is ``KEY=VALUE`` items separated by ``;`` (``--set`` syntax); its label is
+    the entry with the ``controller.`` prefixes left out.
+    """
+    from .params import apply_overrides
+    out = []
+    for i, entry in enumerate(p.get('report.variants') or []):
+        items = [x.strip() for x in str(entry).split(';') if x.strip()]
+        if not items:
+            raise ScenarioError(f'{file}: report.variants[{i}]: expected KEY=VALUE items, '
+                                f'found {entry!r}')
+        if any(x.split('=', 1)[0].strip() == 'report.variants' for x in items):
+            raise ScenarioError(f'{file}: report.variants[{i}]: a variant cannot set '
+                                f'report.variants')
+        try:
+            changed = apply_overrides(dict(p), items, schema)
+        except ParamsError as exc:
+            raise ScenarioError(f'{file}: report.variants[{i}]: {exc}') from None
+        over = {k: v for k, v in changed.items() if p.get(k) != v or k not in p}
+        out.append(('; '.join(x.replace('controller.', '') for x in items), over))
+    return out
+
+
+class SensorFaults:
+    """Mixin of the scenario classes: the sensor layer's inputs from the ``sensor_faults.*`` keys.
+
+    ``SENSED`` is the field the sensor layer acts on (``'y'``, or ``'x'`` where the
+    controller feeds back the state); the scenario builder has checked the schedule.
+    """
+
+    SENSED = 'y'
+
+    @property
+    def sensor_names(self) -> List[str]:
+        """The measured signals a sensor fault may name (the names of the sensed field)."""
+        return list(self.output_names if self.SENSED == 'y' else self.state_names)
+
+    @property
+    def sensor_faults(self):
+        """The scheduled sensor faults as SensorSpecs (fresh objects each time)."""
+        return parse_sensor_faults(self.params, self.sensor_names, self.file)
+
+    @property
+    def variants(self) -> List[tuple]:
+        """``report.variants``: (label, parameter overrides) of the comparison runs."""
+        from .systems import system_of
+        return parse_variants(self.params, system_of(self).schema, self.file)
+
+    @property
+    def faults_seed(self) -> int:
+        """``faults.seed``: the seed of random faults that give none of their own."""
+        return int(self.params.get('faults.seed') or 0)
 
 
 def load_with(path, overrides: Optional[Sequence[str]], schema, build):
@@ -167,7 +317,8 @@ def common_schema(system_name: str) -> Dict[str, Field]:
     }
 
 
-__all__ = ['BIG', 'FAILURE_SCHEMA', 'ScenarioError', 'ParamsError', 'build_scenario',
+__all__ = ['BIG', 'FAILURE_SCHEMA', 'ScenarioError', 'SensorFaults', 'ParamsError',
+           'build_scenario',
            'common_schema', 'load_scenario', 'load_with', 'parse_actuators', 'parse_failures',
-           'parse_signal', 'scenario_dt_ns']
+           'parse_sensor_faults', 'parse_signal', 'parse_variants', 'scenario_dt_ns']
 

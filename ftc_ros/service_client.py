@@ -34,13 +34,49 @@ def _call(srv_type, name: str, request, timeout: float):
         rclpy.shutdown()
 
 
+def inject_request(args):
+    """The InjectFailure request of ``ftc-ros inject``'s arguments.
+
+    FaultError when a field is outside its domain: nothing is sent then.
+    """
+    from ftc_msgs.srv import InjectFailure
+    from .core.codes import INTERMITTENT, TARGET_ACTUATOR, TARGET_SENSOR
+    from .core.faults import FaultError, check_fault
+    target = TARGET_SENSOR if args.sensor else TARGET_ACTUATOR
+    mode = mode_from_name(args.mode)
+    inner = mode_from_name(args.inner) if args.inner else 0
+    if args.inner and mode != INTERMITTENT:
+        raise FaultError('--inner', 'only with --mode intermittent')
+    import math
+    for name in ('value2', 'period', 'duty', 'duration'):
+        if not math.isfinite(getattr(args, name)):     # NaN or inf anywhere is refused
+            raise FaultError(f'--{name}', f'expected a finite number, found '
+                                          f'{getattr(args, name)!r}')
+    if not 0 <= args.seed < 2 ** 64:
+        raise FaultError('--seed', f'expected an integer in [0, 2^64), found {args.seed}')
+    try:
+        check_fault(target, mode, args.value, args.value2, inner, args.period, args.duty,
+                    args.random, float(args.at or 0.0), float(args.duration))
+    except FaultError as exc:
+        field = {'inner_mode': 'inner', 'start_time': 'at'}.get(exc.field, exc.field)
+        raise FaultError(f'--{field}', exc.text) from None
+    return InjectFailure.Request(
+        actuator=args.actuator or '', sensor=args.sensor or '', target=target, mode=mode,
+        value=float(args.value or 0.0), value2=float(args.value2), inner_mode=inner,
+        period=float(args.period), duty=float(args.duty), random=bool(args.random),
+        seed=int(args.seed), now=args.at is None, start_time=float(args.at or 0.0),
+        duration=float(args.duration), force=bool(args.force))
+
+
 def cmd_inject(args) -> int:
     """Inject a failure (accepted: exit 0; refused: the message and exit 1)."""
     from ftc_msgs.srv import InjectFailure
-    req = InjectFailure.Request(actuator=args.actuator, mode=mode_from_name(args.mode),
-                                value=float(args.value), now=args.at is None,
-                                start_time=float(args.at or 0.0),
-                                duration=float(args.duration), force=bool(args.force))
+    from .core.faults import FaultError
+    try:
+        req = inject_request(args)
+    except FaultError as exc:
+        print(f'ftc-ros inject: {exc}', file=sys.stderr)
+        return 2
     resp = _call(InjectFailure, f'{args.node}/inject', req, args.timeout)
     if resp is None:
         return 1

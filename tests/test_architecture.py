@@ -107,19 +107,29 @@ def test_every_module_imports_alone_in_a_fresh_interpreter():
 
 
 def msg_constants(name: str, prefix: str) -> dict[str, int]:
-    """``PREFIX_X=n`` constants of a .msg file in msg_defs/."""
-    text = (ROOT / 'msg_defs' / 'msg' / f'{name}.msg').read_text()
+    """``PREFIX_X=n`` constants of a .msg (or .srv) file in msg_defs/."""
+    path = ROOT / 'msg_defs' / 'msg' / f'{name}.msg'
+    text = (path if path.exists() else ROOT / 'msg_defs' / 'srv' / f'{name}.srv').read_text()
     return {m.group(1): int(m.group(2))
             for m in re.finditer(rf'^\s*uint8\s+{prefix}_(\w+)=(\d+)', text, re.M)}
 
 
 def test_mode_and_source_codes_are_the_message_constants():
     from ftc_ros.core import actuators as a
+    from ftc_ros.core import codes as c
     modes = msg_constants('FailureEvent', 'MODE')
     assert modes == {'HEALTHY': a.HEALTHY, 'STUCK': a.STUCK, 'LOCK_IN_PLACE': a.LOCK_IN_PLACE,
                      'FLOAT': a.FLOAT, 'HARD_OVER': a.HARD_OVER,
-                     'LOSS_OF_EFFECTIVENESS': a.LOSS_OF_EFFECTIVENESS}
+                     'LOSS_OF_EFFECTIVENESS': a.LOSS_OF_EFFECTIVENESS, 'LAG': c.LAG,
+                     'RATE_LIMIT': c.RATE_LIMIT, 'BIAS': c.BIAS, 'DRIFT': c.DRIFT,
+                     'SCALE': c.SCALE, 'NOISE': c.NOISE, 'GARBAGE': c.GARBAGE,
+                     'DELAYED': c.DELAYED, 'SLOW': c.SLOW, 'DROPOUT': c.DROPOUT,
+                     'INTERMITTENT': c.INTERMITTENT}
     assert len(a.MODE_NAMES) == len(modes)
+    # the service copies the message's constants
+    assert msg_constants('InjectFailure', 'MODE') == modes
+    assert msg_constants('FailureEvent', 'TARGET') == msg_constants('InjectFailure', 'TARGET') \
+        == {n.upper(): i for i, n in enumerate(c.TARGET_NAMES)}
     assert all(a.mode_from_name(n) == i for i, n in enumerate(a.MODE_NAMES))
     sources = msg_constants('FailureEvent', 'SOURCE')
     assert sources == {n.upper(): i for i, n in enumerate(a.SOURCE_NAMES)}

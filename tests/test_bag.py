@@ -403,11 +403,22 @@ def make_result(k_steps=300, n=4, m=2, n_act=3, p=2, dt=1e-3, status='ok', seed=
                       applied_value=0.3, source='schedule'),
         FailureRecord(t=t[a], step=a, actuator='u2', index=2, mode='hardover', value=1.0,
                       applied_value=2.5, source='service', duration=0.05),
+        FailureRecord(t=t[a], step=a, actuator=f'y{m - 1}', index=m - 1, mode='intermittent',
+                      value=0.1,
+                      applied_value=0.1, source='schedule', target='sensor', inner='bias',
+                      period=0.01, duty=0.5, seed=5),
         FailureRecord(t=t[b], step=b, actuator='u2', index=2, mode='healthy', value=0.0,
                       applied_value=0.0, source='expired'),
         FailureRecord(t=t[k_steps - 1], step=k_steps - 1, actuator='u0', index=0, mode='loe',
                       value=0.5, applied_value=0.0, source='watchdog'),
     ]
+    # what the controller read: y with a bias on y1 after step a, a dropout at step b (the
+    # sensor layer sends NaN there; a finite stand-in keeps the decoded messages comparable)
+    measured = y.copy()
+    measured[a:, m - 1] += 0.1
+    valid = np.ones((k_steps, m), dtype=bool)
+    valid[b, 0] = False
+    measured[b, 0] = -7.0
     return RunResult(
         scenario='synthetic', system='kamali', controller='adaptive', dt=dt, t=t,
         x=rng.normal(size=(k_steps, n)), y=y, r=rng.normal(size=(k_steps, 1)), y_m=y_m,
@@ -417,10 +428,12 @@ def make_result(k_steps=300, n=4, m=2, n_act=3, p=2, dt=1e-3, status='ok', seed=
         actuator_names=[f'u{i}' for i in range(n_act)],
         output_names=[f'y{i}' for i in range(m)], state_names=[f'x{i}' for i in range(n)],
         failures=failures, status=status, message='synthetic run', mode='offline',
-        extra={'y_m_dot': rng.normal(size=(k_steps, m))})
+        extra={'y_m_dot': rng.normal(size=(k_steps, m))}, sensed='y',
+        sensor_names=[f'y{i}' for i in range(m)], measured=measured, measured_valid=valid)
 
 
-ARRAYS = ('t', 'x', 'y', 'r', 'y_m', 'e', 'v', 'u', 'estimate_norms')
+ARRAYS = ('t', 'x', 'y', 'r', 'y_m', 'e', 'v', 'u', 'estimate_norms', 'measured',
+          'measured_valid')
 
 
 def assert_same_result(a, b):
@@ -477,7 +490,8 @@ def test_read_result_of_a_recorded_rclpy_run(tmp_path):
                 'plant/state': ftc_msgs.PlantState, 'reference/state': ftc_msgs.ReferenceState,
                 'actuators/command': ftc_msgs.ActuatorCommand,
                 'actuators/applied': ftc_msgs.ActuatorCommand,
-                'controller/status': ftc_msgs.ControllerStatus}
+                'controller/status': ftc_msgs.ControllerStatus,
+                'sensors/measured': ftc_msgs.MeasuredState}
             values = {
                 'plant/state': {'x': res.x[k].tolist(), 'y': res.y[k].tolist()},
                 'reference/state': {'r': res.r[k].tolist(), 'y_m': res.y_m[k].tolist()},
@@ -485,7 +499,10 @@ def test_read_result_of_a_recorded_rclpy_run(tmp_path):
                 'actuators/applied': {'names': res.actuator_names, 'effort': res.u[k].tolist()},
                 'controller/status': {'e': res.e[k].tolist(), 'controller': 'adaptive',
                                       'estimate_names': res.estimate_names,
-                                      'estimate_norms': res.estimate_norms[k].tolist()}}
+                                      'estimate_norms': res.estimate_norms[k].tolist()},
+                'sensors/measured': {'x': res.x[k].tolist(), 'y': res.measured[k].tolist(),
+                                     'sensed': 'y',
+                                     'valid': res.measured_valid[k].tolist()}}
             for topic, cls in msgs.items():
                 msg = _fill_rclpy(cls(), {'header': head, 'step': k, **values[topic]})
                 w.write_raw(topic, t, serialize_message(msg))
@@ -517,7 +534,7 @@ def test_packed_messages_decode_like_rosbags_serialises_them(tmp_path):
         if topic != '/failures/events':
             assert t == msg.step * dt_ns
         checked += 1
-    assert checked == 5 * 120 + len(res.failures)
+    assert checked == 6 * 120 + len(res.failures)
 
     by_topic = {}
     for topic, t, m in read_mcap_ros2(mcap_of(path)):
@@ -547,11 +564,13 @@ def test_packed_messages_decode_like_rosbags_serialises_them(tmp_path):
         assert cs['estimate_names'] == res.estimate_names
         assert cs['estimate_norms'] == res.estimate_norms[k].tolist()
     events = [m for _, m in by_topic['/failures/events']]
-    assert [(e['actuator'], e['mode'], e['source']) for e in events] == [
-        ('u1', 1, 0), ('u2', 4, 1), ('u2', 0, 3), ('u0', 5, 2)]
+    assert [(e['actuator'] or e['sensor'], e['mode'], e['source']) for e in events] == [
+        ('u1', 1, 0), ('u2', 4, 1), ('y1', 16, 0), ('u2', 0, 3), ('u0', 5, 2)]
     assert events[1]['duration'] == 0.05 and events[1]['applied_value'] == 2.5
+    assert (events[2]['target'], events[2]['inner_mode'], events[2]['duty'],
+            events[2]['seed']) == (1, 8, 0.5, 5)
     assert [e['header']['stamp']['nanosec'] for e in events] == [
-        16 * dt_ns, 16 * dt_ns, 36 * dt_ns, 119 * dt_ns]
+        16 * dt_ns, 16 * dt_ns, 16 * dt_ns, 36 * dt_ns, 119 * dt_ns]
 
 
 def test_write_result_bulk_path_writes_every_message_in_step_order(tmp_path):
@@ -562,7 +581,7 @@ def test_write_result_bulk_path_writes_every_message_in_step_order(tmp_path):
     res = make_result(k_steps=20_000)
     path = bag.write_result(res, tmp_path / 'bulk')
     info = bag.read_info(path)
-    assert info['message_count'] == 5 * 20_000 + len(res.failures) + 1   # + /ftc/provenance
+    assert info['message_count'] == 6 * 20_000 + len(res.failures) + 1   # + /ftc/provenance
     for topic in bag.CONTRACT_TOPICS:
         if topic != 'failures/events':
             assert info['topics']['/' + topic][1] == 20_000, topic
@@ -596,7 +615,7 @@ def test_bulk_chunks_and_compression_threads_change_no_message(tmp_path):
         with open(mcap_of(path), 'rb') as f:
             summary = make_reader(f).get_summary()
         decoded[name] = (read_rosbags(path), read_mcap_ros2(mcap_of(path)))
-        assert summary.statistics.message_count == 5 * 12_000 + len(res.failures) + 1
+        assert summary.statistics.message_count == 6 * 12_000 + len(res.failures) + 1
         assert sum(summary.statistics.channel_message_counts.values()) == \
             summary.statistics.message_count
         if name == 'bulk':

@@ -187,8 +187,12 @@ def injector(procs, domain_id):
     ex.add_node(node)
     h = type('H', (), {})()
     h.node, h.ex, h.proc = node, ex, p
-    h.events, h.applied = [], []
+    h.events, h.applied, h.sensor_requests = [], [], []
     node.create_subscription(FailureEvent, '/failures/events', h.events.append,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                                        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    # what the injector forwards to plant_sim's sensor layer
+    node.create_subscription(FailureEvent, '/sensors/requests', h.sensor_requests.append,
                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                         durability=DurabilityPolicy.TRANSIENT_LOCAL))
     node.create_subscription(ActuatorCommand, '/actuators/applied', h.applied.append,
@@ -223,7 +227,41 @@ def _wait(h, pred, timeout=10.0):
 BAD_REQUESTS = [
     (dict(actuator='u99', mode=1, value=0.0, now=True), 'actuator: expected one of u11'),
     (dict(use_index=True, index=7, mode=1, now=True), 'index: expected 0..3'),
-    (dict(actuator='u11', mode=9, now=True), 'mode: expected one of 0 (healthy)'),
+    (dict(actuator='u11', mode=99, now=True), 'mode: expected one of 0 (healthy)'),
+    (dict(actuator='u11', mode=9, value=1.0, now=True), 'mode: drift is a mode of a sensor only'),
+    (dict(actuator='u11', mode=6, value=0.0, now=True), 'value: lag needs a time constant'),
+    (dict(actuator='u11', mode=7, value=-1.0, now=True), 'value: rate_limit needs a rate > 0'),
+    (dict(actuator='u11', mode=16, inner_mode=1, period=1.0, duty=1.5, now=True),
+     'duty: expected a share in (0, 1]'),
+    (dict(actuator='u11', mode=16, inner_mode=16, period=1.0, duty=0.5, now=True),
+     'inner_mode: intermittent cannot wrap intermittent'),
+    (dict(actuator='u11', mode=16, inner_mode=1, period=math.inf, duty=0.5, now=True),
+     'period: expected a finite number'),
+    # sensor faults: checked by the injector, forwarded to the plant only when accepted
+    (dict(target=1, sensor='y9', mode=8, value=0.1, now=True), 'sensor: expected one of y1, y2'),
+    (dict(target=1, sensor='y1', mode=11, value=-0.1, now=True),
+     'value: noise needs a standard deviation > 0'),
+    (dict(target=1, sensor='y1', mode=8, value=math.nan, now=True), 'value: expected a finite'),
+    (dict(target=1, sensor='y1', mode=9, value=math.inf, now=True), 'value: expected a finite'),
+    (dict(target=1, sensor='y1', mode=12, value=1.0, value2=1.0, now=True),
+     'value2: garbage needs min < max'),
+    (dict(target=1, sensor='y1', mode=13, value=0.0, now=True),
+     'value: delayed needs a whole number of steps'),
+    (dict(target=1, sensor='y1', mode=14, value=2.5, now=True),
+     'value: slow needs a whole number of steps'),
+    (dict(target=1, sensor='y1', mode=16, inner_mode=8, value=0.1, period=1.0, duty=0.0,
+          now=True), 'duty: expected a share in (0, 1]'),
+    (dict(target=1, sensor='y1', mode=16, inner_mode=16, period=1.0, duty=0.5, now=True),
+     'inner_mode: intermittent cannot wrap intermittent'),
+    (dict(target=1, sensor='y1', mode=5, value=0.5, now=True),
+     'mode: loe is a mode of an actuator only'),
+    (dict(target=1, sensor='y1', actuator='u11', mode=8, value=0.1, now=True),
+     'actuator: expected empty'),
+    (dict(target=0, sensor='y1', mode=8, value=0.1, now=True), 'target: expected 1 (sensor)'),
+    (dict(target=3, actuator='u11', mode=1, now=True), 'target: expected 0 (actuator)'),
+    (dict(target=1, sensor='y1', mode=1, now=True), 'permanent stuck leaves the controller'),
+    (dict(target=1, sensor='y2', mode=15, now=True), 'permanent dropout leaves the controller'),
+    (dict(target=1, sensor='y2', mode=10, value=-1.0, now=True), 'scale -1 <= 0 flips'),
     (dict(actuator='u11', mode=1, value=math.nan, now=True), 'value: expected a finite'),
     (dict(actuator='u22', mode=5, value=1.5, now=True), 'factor in (0, 1)'),
     (dict(actuator='u22', mode=1, value=0.0, start_time=-1.0), 'start_time: expected >= 0'),
@@ -243,7 +281,7 @@ def test_inject_refusals_change_nothing(injector):
         assert text in resp.message, (fields, resp.message)
     after = h.call(h.list, ListActuators.Request())
     assert list(after.modes) == list(before.modes) == [0, 0, 0, 0]
-    assert h.events == []
+    assert h.events == [] and h.sensor_requests == []
     # the applied inputs are those of healthy actuators
     assert _wait(h, lambda: h.cmd.get_subscription_count() > 0)
     h.cmd.publish(ActuatorCommand(step=0, names=['u11', 'u12', 'u21', 'u22'],
@@ -262,6 +300,19 @@ def test_inject_refusals_change_nothing(injector):
     forced = h.call(h.inject, InjectFailure.Request(actuator='u11', mode=1, now=True,
                                                     force=True))
     assert forced.accepted and 'forced' in forced.message
+    # an accepted sensor fault is forwarded to the plant once, with its fields and an id
+    sens = h.call(h.inject, InjectFailure.Request(target=1, sensor='y2', mode=8, value=0.05,
+                                                  start_time=3.0, duration=2.0))
+    assert sens.accepted, sens.message
+    assert _wait(h, lambda: h.sensor_requests)
+    req = h.sensor_requests[0]
+    assert (req.target, req.sensor, req.index, req.mode, req.value, req.start_time,
+            req.duration, req.event_id) == (1, 'y2', 1, 8, 0.05, 3.0, 2.0, sens.event_id)
+    forced_s = h.call(h.inject, InjectFailure.Request(target=1, sensor='y1', mode=15, now=True,
+                                                      force=True))
+    assert forced_s.accepted and 'forced' in forced_s.message
+    assert _wait(h, lambda: len(h.sensor_requests) == 2)
+    assert h.sensor_requests[1].event_id == sens.event_id + 1
 
 
 # -- bad input to the nodes ---------------------------------------------------------------
@@ -343,7 +394,17 @@ def test_cli_inject_and_actuators_call_the_services(injector):
     assert ok.returncode == 0 and 'accepted' in ok.stdout, ok.stdout + ok.stderr
     bad = ftc_ros('inject', '--actuator', 'u22', '--mode', 'loe', '--value', '2.0', env=env,
                   timeout=120)
-    assert bad.returncode == 1 and 'factor in (0, 1)' in bad.stdout
+    # a field outside its domain is refused by the command line itself: nothing is sent
+    assert bad.returncode == 2 and '--value: loe needs an effectiveness factor in (0, 1)' \
+        in bad.stderr
+    # what only the injector knows (the failure set it would make) comes back refused
+    a1 = ftc_ros('inject', '--actuator', 'u11', '--mode', 'stuck', '--value', '0.0', env=env,
+                 timeout=120)
+    assert a1.returncode == 1 and 'refused' in a1.stdout and 'A1' in a1.stdout, a1.stdout
+    sens = ftc_ros('inject', '--sensor', 'y1', '--mode', 'bias', '--value', '0.05', env=env,
+                   timeout=120)
+    assert sens.returncode == 0 and 'accepted: sensor y1 bias 0.05' in sens.stdout, \
+        sens.stdout + sens.stderr
     lst = ftc_ros('actuators', env=env, timeout=120)
     assert lst.returncode == 0 and 'u22' in lst.stdout
 

@@ -18,7 +18,10 @@ CONTRACT_TOPICS = {
     'actuators/applied': 'ftc_msgs/msg/ActuatorCommand',
     'failures/events': 'ftc_msgs/msg/FailureEvent',
     'controller/status': 'ftc_msgs/msg/ControllerStatus',
+    'sensors/measured': 'ftc_msgs/msg/MeasuredState',
 }
+#: contract topics that bags recorded before them lack (readers treat them as optional)
+LATER_TOPICS = ('sensors/measured',)
 
 #: Topics holding the scenario file text and the provenance (JSON), one message each.
 SCENARIO_TOPIC = '/ftc/scenario'

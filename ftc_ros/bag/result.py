@@ -89,12 +89,42 @@ def _names(candidates: Sequence[Any], width: int, prefix: str, k_steps: int) -> 
 
 
 def _failure(ev: Any, step: int) -> Any:
+    """A FailureRecord of a FailureEvent.
+
+    The fields appended for sensor faults default (an older bag's events have none).
+    """
     from ftc_ros.core.result import FailureRecord
+    sensor = int(getattr(ev, 'target', 0)) == 1
+    inner = int(getattr(ev, 'inner_mode', 0))
     return FailureRecord(
-        t=float(ev.start_time), step=step, actuator=str(ev.actuator), index=int(ev.index),
+        t=float(ev.start_time), step=step,
+        actuator=str(ev.sensor) if sensor else str(ev.actuator), index=int(ev.index),
         mode=_MODE_OF.get(int(ev.mode), str(ev.mode)), value=float(ev.value),
         applied_value=float(ev.applied_value),
-        source=_SOURCE_OF.get(int(ev.source), str(ev.source)), duration=float(ev.duration))
+        source=_SOURCE_OF.get(int(ev.source), str(ev.source)), duration=float(ev.duration),
+        target='sensor' if sensor else 'actuator',
+        inner=_MODE_OF.get(inner, str(inner)) if inner else '',
+        value2=float(getattr(ev, 'value2', 0.0)), period=float(getattr(ev, 'period', 0.0)),
+        duty=float(getattr(ev, 'duty', 0.0)), random=bool(getattr(ev, 'random', False)),
+        seed=int(getattr(ev, 'seed', 0)))
+
+
+def _measured(cols: dict, pick_rows, series: Mapping[str, Any], what: str) -> dict:
+    """RunResult's sensor fields from sensors/measured ({} for a bag without the topic).
+
+    ``pick_rows(field)`` gives the field's rows aligned with the run's steps.
+    """
+    if 'sensors/measured' not in cols:
+        return {}
+    c, consts, _ = cols['sensors/measured']
+    sensed = str(consts.get('sensed') or series.get('sensed') or '')
+    if sensed not in ('x', 'y') or 'valid' not in c:
+        return {}
+    vals = pick_rows(sensed)
+    valid = pick_rows('valid')
+    return {'sensed': sensed, 'measured': vals,
+            'measured_valid': np.nan_to_num(valid, nan=0.0).astype(bool),
+            'sensor_names': list(series.get('sensor_names') or [])}
 
 
 def _period(scn: Any, series: Mapping[str, Any], pcols: Columns) -> tuple[float, int]:
@@ -181,6 +211,13 @@ def _graph_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any],
 
     x, y = pick('plant/state', 'x'), pick('plant/state', 'y')
     r, y_m = pick('reference/state', 'r'), pick('reference/state', 'y_m')
+    if 'sensors/measured' in cols:
+        per['sensors/measured'] = _rows_per_step(cols['sensors/measured'][0]['step'], None,
+                                                 last=True)
+    meas = {}
+    if 'sensors/measured' in cols and k_steps and np.isin(
+            steps, per['sensors/measured'][0]).all():
+        meas = _measured(cols, lambda f: pick('sensors/measured', f), series, str(p))
     v, u = pick('actuators/command', 'effort'), pick('actuators/applied', 'effort')
     est_names: list[str] = []
     est = None
@@ -218,7 +255,10 @@ def _graph_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any],
         e=y - y_m if k_steps else y.copy(), v=v, u=u, estimate_norms=est,
         estimate_names=est_names,
         **_signal_names(scn, series, cmd_names, x, y, v, k_steps),
-        failures=sorted(failures, key=lambda f: f.t), mode=mode)
+        failures=sorted(failures, key=lambda f: f.t), mode=mode, **meas)
+    if meas and not res.sensor_names:
+        res.sensor_names = _names([getattr(scn, 'sensor_names', None)],
+                                  res.measured.shape[1], res.sensed, k_steps)
     if end_status == constants('ftc_msgs/msg/PlantState').get('STATUS_DIVERGED', 1):
         res.status = STATUS_DIVERGED
         res.message = f'plant diverged at t = {t[-1] + dt:.3f} s' if k_steps else 'diverged'
@@ -298,6 +338,10 @@ def _offline_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any
     for ev in events:
         ns = int(ev.header.stamp.sec) * 1_000_000_000 + int(ev.header.stamp.nanosec)
         failures.append(_failure(ev, round(ns / dt_ns) if dt_ns else 0))
+    meas = _measured(cols, lambda f: aligned('sensors/measured', f, 'measured'), series, str(p))
+    if meas and not meas['sensor_names']:
+        meas['sensor_names'] = _names([getattr(scn, 'sensor_names', None)],
+                                      meas['measured'].shape[1], meas['sensed'], k_steps)
     return RunResult(
         scenario=series.get('scenario', scn.name if scn is not None else p.name),
         system=getattr(scn, 'system', None) or series.get('system', ''),
@@ -305,4 +349,4 @@ def _offline_result(p: os.PathLike, cols: dict[str, tuple[Columns, dict[str, Any
         v=v, u=u, estimate_norms=est, estimate_names=est_names,
         **_signal_names(scn, series, cmd_names, x, y, v, k_steps),
         failures=failures, status=status, message=series.get('message', ''),
-        mode=series.get('mode', 'replay'), extra=extra)
+        mode=series.get('mode', 'replay'), extra=extra, **meas)

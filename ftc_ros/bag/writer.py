@@ -621,18 +621,32 @@ def _source_code(source: str) -> int:
 
 def _failure_message(f: Any, event_id: int, t_ns: int) -> Any:
     """FailureEvent of a FailureRecord (header.stamp = the step's time)."""
+    sensor = getattr(f, 'target', 'actuator') == 'sensor'
+    inner = getattr(f, 'inner', '') or ''
+    what = f'{f.mode} {inner}'.strip()
     return message(
         'ftc_msgs/msg/FailureEvent', header={'stamp': stamp(t_ns)}, event_id=event_id,
-        actuator=str(f.actuator), index=int(f.index), mode=_mode_code(f.mode),
+        actuator='' if sensor else str(f.actuator), index=int(f.index), mode=_mode_code(f.mode),
         value=float(f.value), applied_value=float(f.applied_value), start_time=float(f.t),
         duration=float(getattr(f, 'duration', 0.0)), source=_source_code(f.source),
-        message=f'{f.actuator}: {f.mode} (value {float(f.value):g}) from {f.source}')
+        message=f'{"sensor " if sensor else ""}{f.actuator}: {what} (value {float(f.value):g}) '
+                f'from {f.source}',
+        target=1 if sensor else 0, sensor=str(f.actuator) if sensor else '',
+        inner_mode=_mode_code(inner) if inner else 0, value2=float(getattr(f, 'value2', 0.0)),
+        period=float(getattr(f, 'period', 0.0)), duty=float(getattr(f, 'duty', 0.0)),
+        random=bool(getattr(f, 'random', False)), seed=int(getattr(f, 'seed', 0)),
+        step=max(0, int(f.step)))
 
 
 def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None = None,
                  provenance: Mapping[str, Any] | None = None, *, chunk_size: int = BULK_CHUNK,
-                 compression: str | None = None, compress_threads: int | None = None) -> Path:
+                 compression: str | None = None, compress_threads: int | None = None,
+                 every: int = 1) -> Path:
     """Write a :class:`ftc_ros.core.result.RunResult` as a bag with the contract topics.
+
+    ``every`` > 1 records only every ``every``-th step (steps 0, every, 2 every, ...; their
+    step fields and stamps are the real ones) and every failure event: a long run's bag
+    stays small (``ftc-ros run --record-every``); the report is drawn from all steps.
 
     Per step k (header.stamp = log time = k * dt_ns, dt_ns = round(dt * 1e9)):
     PlantState (x, y, y_dot from ``extra['y_dot']`` if present; status RUNNING,
@@ -649,6 +663,9 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
     process may use, at most 2) checksum and compress them meanwhile. The file is
     not fsynced (the run can be written again; the live recorder syncs).
     """
+    every = int(every)
+    if every < 1:
+        raise ValueError(f'every: expected a whole number of steps >= 1, found {every}')
     if compress_threads is None:
         from ftc_ros.cpus import usable_cpus
         compress_threads = min(2, usable_cpus())
@@ -665,11 +682,27 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
     v = _series_shape(result.v, k_steps, 'v')
     u = _series_shape(result.u, k_steps, 'u')
     est = _series_shape(result.estimate_norms, k_steps, 'estimate_norms')
+    sensed = str(getattr(result, 'sensed', '') or '')
+    measured = getattr(result, 'measured', None)
+    if sensed and measured is not None:
+        if sensed not in ('x', 'y'):
+            raise ValueError(f"RunResult.sensed: expected 'x' or 'y', found {sensed!r}")
+        measured = _series_shape(measured, k_steps, 'measured')
+        valid = np.ascontiguousarray(np.asarray(result.measured_valid, dtype=bool).reshape(
+            measured.shape))
+    else:
+        measured = None
     extra = dict(getattr(result, 'extra', None) or {})
     opt = {}
     for key in ('y_dot', 'y_m_dot', 'y_m_ddot'):
         if key in extra:
             opt[key] = _series_shape(extra[key], k_steps, f"extra['{key}']")
+    if every > 1:       # decimated recording: the kept rows only
+        x, y, r, y_m, e, v, u, est = (a[::every] for a in (x, y, r, y_m, e, v, u, est))
+        opt = {key: a[::every] for key, a in opt.items()}
+        if measured is not None:
+            measured, valid = measured[::every], valid[::every]
+        k_steps = x.shape[0]
     names = [str(n) for n in result.actuator_names]
     est_names = [str(n) for n in result.estimate_names]
     if len(names) != v.shape[1] or len(names) != u.shape[1]:
@@ -687,11 +720,16 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
         'shapes': {'x': x.shape[1], 'y': y.shape[1], 'r': r.shape[1], 'y_m': y_m.shape[1],
                    'e': e.shape[1], 'v': v.shape[1], 'u': u.shape[1],
                    'estimate_norms': est.shape[1]},
-        'extra': sorted(opt),
+        'extra': sorted(opt), 'every': every,
     }
+    if measured is not None:
+        series['sensed'] = sensed
+        series['sensor_names'] = [str(n) for n in getattr(result, 'sensor_names', [])]
+        series['shapes']['measured'] = measured.shape[1]
     if provenance is None:
         provenance = provenance_info()
-    topics = {k: fq(k) for k in CONTRACT_TOPICS}
+    topics = {k: fq(k) for k in CONTRACT_TOPICS
+              if measured is not None or k != 'sensors/measured'}
     adapting = str(result.controller).startswith('adaptive')
     codes = constants('ftc_msgs/msg/PlantState')
     last_status = {'ok': codes.get('STATUS_FINISHED', 2), 'diverged': codes.get(
@@ -710,6 +748,18 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
         for rel, full in topics.items():
             writer.add_topic(full, CONTRACT_TOPICS[rel])
         cid = {rel: writer._channels[full].id for rel, full in topics.items()}
+        if measured is not None:
+            # what the controller read: the true signals with the sensed field measured
+            meas = {'x': x, 'y': y, 'y_dot': opt.get('y_dot')}
+            meas[sensed] = measured
+            sensor_rec = [(cid['sensors/measured'], lay('ftc_msgs/msg/MeasuredState', {
+                'x': meas['x'][0] if k_steps else empty,
+                'y': meas['y'][0] if k_steps else empty,
+                'y_dot': meas['y_dot'][0] if meas['y_dot'] is not None and k_steps else empty,
+                'sensed': sensed,
+                'valid': valid[0] if k_steps else np.zeros(0, dtype=bool)}))]
+        else:
+            sensor_rec = []
         packer = RowPacker([
             (cid['plant/state'], lay('ftc_msgs/msg/PlantState', {
                 'x': x[0] if k_steps else empty, 'y': y[0] if k_steps else empty,
@@ -726,10 +776,13 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
                 'controller': str(result.controller), 'e': e[0] if k_steps else empty,
                 'estimate_names': est_names,
                 'estimate_norms': est[0] if k_steps else empty})),
+            *sensor_rec,
         ])
         e_norm = np.linalg.norm(e, axis=1) if e.shape[1] else np.zeros(k_steps)
         failures = sorted(getattr(result, 'failures', None) or [], key=lambda f: int(f.step))
-        events = [(int(f.step), i, f) for i, f in enumerate(failures)]
+        # each event goes after the last recorded row at or before its step
+        events = [(int(f.step) // every if int(f.step) >= 0 else -1, i, f)
+                  for i, f in enumerate(failures)]
         fail_cuts = sorted({s for s, _, _ in events if 0 <= s < k_steps})
         bounds = sorted({0, k_steps, *[s + 1 for s in fail_cuts]})
         ev_pos = 0
@@ -738,7 +791,7 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
         for a, b in itertools.pairwise(bounds):
             for lo in range(a, b, _BLOCK_STEPS):
                 hi = min(b, lo + _BLOCK_STEPS)
-                ks = np.arange(lo, hi, dtype=np.int64)
+                ks = np.arange(lo, hi, dtype=np.int64) * np.int64(every)
                 t_ns = ks * np.int64(dt_ns)
                 sec, nsec = np.divmod(t_ns, np.int64(1_000_000_000))
                 head = {'header.stamp.sec': sec, 'header.stamp.nanosec': nsec, 'step': ks}
@@ -752,19 +805,26 @@ def write_result(result: Any, path: os.PathLike | str, scenario_text: str | None
                 for key in ('y_m_dot', 'y_m_ddot'):
                     if key in opt:
                         ref[key] = opt[key][lo:hi]
-                rows = packer.pack(t_ns, [
+                cols = [
                     plant, ref, {**head, 'effort': v[lo:hi]}, {**head, 'effort': u[lo:hi]},
                     {**head, 'e': e[lo:hi], 'e_norm': e_norm[lo:hi],
                      'estimate_norms': est[lo:hi], 'adapting': adapting},
-                ])
+                ]
+                if measured is not None:
+                    mc = {**head, 'status': status, 'valid': valid[lo:hi]}
+                    for key, arr in meas.items():
+                        if arr is not None:
+                            mc[key] = arr[lo:hi]
+                    cols.append(mc)
+                rows = packer.pack(t_ns, cols)
                 writer._write_rows(rows.view(np.uint8), packer.row_size, t_ns,
                                 packer.parts)
             while ev_pos < len(events) and events[ev_pos][0] < b:
-                step, i, f = events[ev_pos]
+                _, i, f = events[ev_pos]
                 ev_pos += 1
-                t_ev = max(0, step) * dt_ns
+                t_ev = max(0, int(f.step)) * dt_ns
                 writer.write(topics['failures/events'], t_ev, _failure_message(f, i + 1, t_ev))
-        for step, i, f in events[ev_pos:]:   # failures at or after the last step
-            t_ev = max(0, step) * dt_ns
+        for _, i, f in events[ev_pos:]:   # failures at or after the last step
+            t_ev = max(0, int(f.step)) * dt_ns
             writer.write(topics['failures/events'], t_ev, _failure_message(f, i + 1, t_ev))
     return Path(path)

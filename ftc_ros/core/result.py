@@ -19,17 +19,24 @@ STATUS_ERROR = 'error'          # ended early for another reason (see ``RunResul
 
 @dataclass
 class FailureRecord:
-    """One applied failure event (schedule, service or watchdog)."""
+    """One applied failure event (schedule, service or watchdog) of an actuator or a sensor."""
 
     t: float                    # simulated time at which it took effect (s)
     step: int                   # control step k at which it took effect
-    actuator: str
-    index: int
-    mode: str                   # healthy, stuck, lock, float, hardover, loe
+    actuator: str               # the actuator's name, or the sensor's (target 'sensor')
+    index: int                  # its index (actuators; sensors: in the sensed field)
+    mode: str                   # a name of ftc_ros.core.codes.MODE_NAMES
     value: float                # mode parameter as requested
     applied_value: float        # u_bar actually used
     source: str                 # schedule, service, watchdog, expired
     duration: float = 0.0       # 0 = permanent
+    target: str = 'actuator'    # actuator or sensor (codes.TARGET_NAMES)
+    inner: str = ''             # mode 'intermittent': the mode switched on and off
+    value2: float = 0.0         # garbage: upper bound
+    period: float = 0.0         # intermittent: period (s)
+    duty: float = 0.0           # intermittent: on share
+    random: bool = False        # intermittent: seeded random periods
+    seed: int = 0               # noise, garbage, random intermittent: the seed used
 
 
 @dataclass
@@ -61,6 +68,23 @@ class RunResult:
     extra: Dict[str, np.ndarray] = field(default_factory=dict)
     #: realtime-only timing data: 'latency_s' (array), 'missed' (bool array), watchdog events...
     timing: Optional[Dict[str, object]] = None
+    #: the sensor layer (sensors/measured): which field it acts on ('x' or 'y'), its signals'
+    #: names, the measured samples as sent (K, n_s; NaN where invalid) and their validity
+    sensed: str = ''
+    sensor_names: List[str] = field(default_factory=list)
+    measured: Optional[np.ndarray] = None
+    measured_valid: Optional[np.ndarray] = None
+
+    @property
+    def has_sensor_faults(self) -> bool:
+        """True when any measured sample differs from the true one (or was invalid)."""
+        if self.measured is None or not self.sensed:
+            return False
+        true = getattr(self, self.sensed)
+        m = np.asarray(self.measured)
+        if m.shape != np.asarray(true).shape:
+            return True
+        return bool(np.any(m != true) or not np.all(self.measured_valid))
 
     @property
     def steps(self) -> int:
@@ -73,8 +97,9 @@ class RunResult:
         return np.linalg.norm(self.e, axis=1)
 
 
-#: the series two runs are compared on, bit for bit (lockstep graph vs offline)
-COMPARED = ('y', 'u', 'e', 'v', 'x')
+#: the series two runs are compared on, bit for bit (lockstep graph vs offline); a run
+#: that has none of a series (``measured`` of an older bag) is not compared on it
+COMPARED = ('y', 'u', 'e', 'v', 'x', 'measured')
 
 
 def first_difference(a: RunResult, b: RunResult, names=COMPARED):
@@ -86,10 +111,16 @@ def first_difference(a: RunResult, b: RunResult, names=COMPARED):
     if a.steps != b.steps:
         return 'steps', min(a.steps, b.steps)
     for name in names:
+        if getattr(a, name) is None and getattr(b, name) is None:
+            continue
+        if getattr(a, name) is None or getattr(b, name) is None:
+            return name, 0
         xa, xb = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         if xa.shape != xb.shape:
             return name, 0
-        neq = np.flatnonzero(np.any(xa.reshape(len(xa), -1) != xb.reshape(len(xb), -1), axis=1))
+        fa, fb = xa.reshape(len(xa), -1), xb.reshape(len(xb), -1)
+        # NaN (an invalid measured sample) equals NaN here: bit-identity, not arithmetic
+        neq = np.flatnonzero(np.any((fa != fb) & ~(np.isnan(fa) & np.isnan(fb)), axis=1))
         if neq.size:
             return name, int(neq[0])
     return None

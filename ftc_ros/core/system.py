@@ -178,8 +178,37 @@ class System:
         return build_actuator_layer(scn)
 
     def sensors(self, scn):
-        """The sensor layer (identity)."""
-        return IdentitySensors()
+        """The sensor layer at step 0, the scenario's sensor faults loaded.
+
+        A scenario with the :class:`ftc_ros.scenario.SensorFaults` mixin gets a
+        :class:`ftc_ros.core.sensors.SensorLayer` on its sensed field (``SENSED``);
+        any other (an outside system's) the identity.
+        """
+        if getattr(scn, 'SENSED', None) is None:
+            return IdentitySensors()
+        from .sensors import SensorLayer
+        layer = SensorLayer(scn.sensor_names, scn.SENSED, scn.dt_ns, seed=scn.faults_seed)
+        for spec in scn.sensor_faults:
+            layer.schedule(spec)
+        return layer
+
+    def sensor_problems(self, scn) -> List[str]:
+        """Scheduled sensor faults that take away what the controller needs (``check``).
+
+        Every sensed signal is fed back by the law (the default), so a permanent
+        stuck / dropout / garbage fault or a scale <= 0 on any of them is a problem
+        (:func:`ftc_ros.core.faults.sensor_assumption_problem`).
+        """
+        if getattr(scn, 'SENSED', None) is None:
+            return []
+        from .faults import sensor_assumption_problem
+        out = []
+        names = scn.sensor_names
+        for i, f in enumerate(scn.sensor_faults):
+            why = sensor_assumption_problem(f.mode, f.value, f.inner, f.duration)
+            if why:
+                out.append(f'sensor_faults[{i}] ({names[f.signal]}): {why}')
+        return out
 
     def roles(self, scn, kind: Optional[str] = None) -> Roles:
         """Every role of a scenario at step 0."""

@@ -1,9 +1,13 @@
 """adaptive_controller: the adaptive law (or a baseline) between the state and the command.
 
-Subscribes plant/state and reference/state, publishes actuators/command and
-controller/status. The step protocol is :class:`driver.StepSync`'s (trigger:
-plant/state). Lockstep: computes step k once it holds plant state k and
-reference k; a resent state k gets the same command again. Realtime: computes
+Subscribes sensors/measured (the plant's signals after the sensor layer, which
+plant_sim runs) and reference/state, publishes actuators/command and
+controller/status. Invalid measured samples (dropouts) are replaced by the
+last valid ones (:class:`ftc_ros.core.sensors.SensorHold`, counted in
+ControllerStatus.held_samples), as the offline engines do. The step protocol
+is :class:`driver.StepSync`'s (trigger: sensors/measured). Lockstep: computes
+step k once it holds measured state k and reference k; a resent state k gets
+the same command again. Realtime: computes
 on every new plant state with reference k (the reference model runs half a
 period ahead), or the newest reference when k's is not there (zero-order hold).
 
@@ -22,9 +26,11 @@ from typing import Dict
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from ftc_msgs.msg import ActuatorCommand, ControllerStatus, PlantState, ReferenceState
+from ftc_msgs.msg import (ActuatorCommand, ControllerStatus, MeasuredState, PlantState,
+                          ReferenceState)
 from rclpy.node import Node
 
+from ..core.sensors import SensorHold
 from ..systems import system_of
 from . import ros2_control as r2c
 from .common import (Diagnostics, ReadyReporter, check_graph_scenario, control_qos,
@@ -81,7 +87,10 @@ class AdaptiveController(Node):
             create_subscription(self, JointState, r2c.JOINT_STATES, self._joint_state,
                                 r2c.joint_state_sub_qos())
         else:
-            create_subscription(self, PlantState, 'plant/state', self._state, qos)
+            create_subscription(self, MeasuredState, 'sensors/measured', self._state, qos)
+        sensed = getattr(system.sensors(self.scn), 'sensed', '')
+        self.sensed = sensed
+        self.hold = SensorHold(size[sensed]) if sensed else None
         create_subscription(self, ReferenceState, 'reference/state', self._reference,
                             qos if not ahead else reference_qos(ahead))
         create_timer(self, 1.0, self._diagnostics)
@@ -129,7 +138,7 @@ class AdaptiveController(Node):
             if verdict == READY:
                 self._compute(got)
 
-    def _state(self, msg: PlantState) -> None:
+    def _state(self, msg: MeasuredState) -> None:
         if self.error or msg.status != PlantState.STATUS_RUNNING:
             return
         verdict, got = self.sync.offer('state', msg.step, msg, self.ctrl.k)
@@ -179,11 +188,13 @@ class AdaptiveController(Node):
         else:
             if self.mode == 'realtime':
                 self.ctrl.set_step(k)
+            if self.hold is not None:
+                self._hold(msg)
             x = finite_vector(msg.x, self.sizes[0])
             y = finite_vector(msg.y, self.sizes[1])
             y_dot = finite_vector(msg.y_dot, self.sizes[2])
             if x is None or y is None or y_dot is None:
-                self._bad('plant/state', k)
+                self._bad('sensors/measured', k)
                 return
         v, e = self.ctrl.step(x, y, y_dot, *ref)
         if self.r2c is not None:        # the loop's message first
@@ -204,7 +215,19 @@ class AdaptiveController(Node):
         st.estimate_names = list(self.ctrl.estimate_names)
         st.estimate_norms = float_array(self.ctrl.estimate_norms())
         st.adapting = bool(self.ctrl.adapting)
+        if self.hold is not None:
+            st.held_samples = self.hold.held
         self.status_pub.publish(st)
+
+    def _hold(self, msg: MeasuredState) -> None:
+        """Replace the invalid samples of the sensed field by the last valid ones (in place)."""
+        z = np.array(getattr(msg, self.sensed), dtype=float)
+        valid = np.asarray(msg.valid, dtype=bool)
+        if z.shape != valid.shape or z.shape[0] != self.hold.last.shape[0]:
+            return                  # a wrong length: refused by the finite check next
+        self.hold.apply(z, valid)           # also keeps the last valid values up to date
+        if not valid.all():
+            setattr(msg, self.sensed, float_array(z))
 
     def _diagnostics(self) -> None:
         level = DiagnosticStatus.ERROR if self.error else DiagnosticStatus.OK

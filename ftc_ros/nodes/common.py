@@ -200,12 +200,18 @@ def check_graph_scenario(g: Dict[str, object], scn, where: str) -> Optional[List
     """The graph rules that need the scenario; returns graph.joints resolved (or None: ftc).
 
     graph.interface ros2_control needs a system with a joint interface
-    (``System.joint_interface``) and graph.joints one name per actuator.
+    (``System.joint_interface``) and graph.joints one name per actuator, and takes no
+    scheduled sensor faults (its controller reads joint_states, the plant's true state,
+    not sensors/measured: they would reach the bag but not the law).
     """
     if g.get('graph.interface', 'ftc') == 'ftc':
         return None
     from ..systems import names, system_named, system_of
     system = system_of(scn)
+    if getattr(scn, 'params', {}).get('sensor_faults.signals'):
+        raise ParamsError(where, 'graph.interface', 'ftc for a scenario with sensor_faults (under '
+                          'ros2_control the controller reads joint_states, the true state)',
+                          g['graph.interface'])
     if getattr(system, 'joint_interface', None) is None:
         able = [n for n in names() if getattr(system_named(n), 'joint_interface', None)]
         raise ParamsError(where, 'graph.interface', f'ftc for system {system.name} (allowed: '
@@ -274,24 +280,25 @@ class Diagnostics:
 #: matched endpoints each node needs before it reports ready (publishers: subscriptions
 #: matched on its topic; subscriptions: publishers matched), for `ftc-ros run`
 READY_NEEDS = {
-    'plant_sim': {'pub': {'plant/state': 3, 'failures/events': 1},
-                  'sub': {'actuators/applied': 1}},
+    'plant_sim': {'pub': {'sensors/measured': 2, 'plant/state': 2, 'failures/events': 1},
+                  'sub': {'actuators/applied': 1, 'sensors/requests': 1}},
     'failure_injector': {'pub': {'actuators/applied': 2, 'failures/events': 1,
-                                 'failures/state': 1},
+                                 'failures/state': 1, 'sensors/requests': 1},
                          'sub': {'actuators/command': 1}},
     'adaptive_controller': {'pub': {'actuators/command': 2, 'controller/status': 1},
-                            'sub': {'plant/state': 1, 'reference/state': 1}},
+                            'sub': {'sensors/measured': 1, 'reference/state': 1}},
     'reference_model': {'pub': {'reference/state': 2}, 'sub': {'plant/state': 1}},
     'bag_recorder': {'pub': {}, 'sub': {'plant/state': 1, 'reference/state': 1,
                                         'actuators/command': 1, 'actuators/applied': 1,
-                                        'controller/status': 1, 'failures/events': 2}},
+                                        'controller/status': 1, 'failures/events': 2,
+                                        'sensors/measured': 1}},
 }
 
 
 #: realtime differences: the reference model does not follow plant/state
 READY_NEEDS_REALTIME = {
-    'plant_sim': {'pub': {'plant/state': 2, 'failures/events': 1},
-                  'sub': {'actuators/applied': 1}},
+    'plant_sim': {'pub': {'sensors/measured': 2, 'plant/state': 1, 'failures/events': 1},
+                  'sub': {'actuators/applied': 1, 'sensors/requests': 1}},
     'reference_model': {'pub': {'reference/state': 2}, 'sub': {}},
 }
 

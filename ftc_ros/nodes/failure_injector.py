@@ -4,10 +4,20 @@ Subscribes actuators/command (v), publishes actuators/applied (u), every mode
 change on failures/events and the current failure set on failures/state
 (transient local). Failures come from the scenario's schedule and from the
 services ``~/inject``, ``~/clear`` and ``~/list``. A request that names an
-unknown actuator or mode, a non-finite value, a loss-of-effectiveness factor
-outside (0, 1), or a failure set the controller cannot face (the system's
+unknown actuator or mode, a field outside its domain
+(:func:`ftc_ros.core.faults.check_fault`: non-finite values, a loss-of-effectiveness
+factor outside (0, 1), tau or a rate limit <= 0, a duty outside (0, 1], nested
+intermittent, ...), or a failure set the controller cannot face (the system's
 pattern checker: its paper's assumptions) is refused unless ``force``:
 nothing changes and no event is recorded.
+
+Sensor faults (``target`` TARGET_SENSOR, ``sensor`` the measured signal's name)
+are checked the same way (plus: a permanent stuck / dropout / garbage on a
+signal the law feeds back, or a scale <= 0, needs ``force``) and forwarded to
+plant_sim, whose sensor layer applies them, on ``sensors/requests`` (a
+FailureEvent each, reliable, in order). ``now`` means the next step the plant
+has not measured yet (the injector's next command step + 1); plant_sim
+publishes the event on failures/events when it takes effect.
 
 graph.interface ros2_control (realtime; :mod:`ftc_ros.nodes.ros2_control`): the
 commands come as std_msgs/Float64MultiArray on ``controller/commands`` and the
@@ -31,6 +41,8 @@ from rclpy.node import Node
 from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE_EXPIRED,
                               SOURCE_NAMES,
                               SOURCE_SERVICE, SOURCE_WATCHDOG, FailureSpec)
+from ..core.codes import INTERMITTENT, TARGET_ACTUATOR, TARGET_SENSOR
+from ..core.faults import FaultError, check_fault, sensor_assumption_problem
 from ..systems import system_of
 from . import ros2_control as r2c
 from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
@@ -68,6 +80,10 @@ class FailureInjector(Node):
         else:
             self.pub = create_publisher(self, ActuatorCommand, 'actuators/applied', qos)
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
+        self.sensor_pub = create_publisher(self, FailureEvent, 'sensors/requests', events_qos())
+        sensors = system.sensors(self.scn)
+        self.sensor_names = list(getattr(sensors, 'names', []))
+        self.next_sensor_id = getattr(sensors, 'n_ev', 0) + 1   # the plant numbers them so
         self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
         self.t_start = wall()
@@ -198,8 +214,16 @@ class FailureInjector(Node):
         ev.start_time = step * self.dt_ns / 1e9
         ev.duration = float(spec.duration)
         ev.source = int(spec.source) if code >= 0 else SOURCE_EXPIRED
+        ev.step = step
+        if code >= 0 and spec.mode == INTERMITTENT:
+            ev.inner_mode = int(spec.inner)
+            ev.period = float(spec.period)
+            ev.duty = float(spec.duty)
+            ev.random = bool(spec.random)
+            ev.seed = int(spec.seed)
         src = SOURCE_NAMES[ev.source]
-        ev.message = (f'{ev.actuator} {MODE_NAMES[ev.mode]} {spec.value:g} at '
+        inner = f' {MODE_NAMES[ev.inner_mode]}' if ev.inner_mode else ''
+        ev.message = (f'{ev.actuator} {MODE_NAMES[ev.mode]}{inner} {spec.value:g} at '
                       f't = {ev.start_time:g} s ({src})')
         self.event_pub.publish(ev)
         self.get_logger().info(ev.message)
@@ -229,6 +253,11 @@ class FailureInjector(Node):
         return resp
 
     def _inject(self, req: InjectFailure.Request, resp: InjectFailure.Response):
+        if req.target == TARGET_SENSOR or req.sensor:
+            return self._inject_sensor(req, resp)
+        if req.target != TARGET_ACTUATOR:
+            return self._refuse(resp, f'target: expected {TARGET_ACTUATOR} (actuator) or '
+                                      f'{TARGET_SENSOR} (sensor), found {req.target}')
         names = self.layer.names
         if req.use_index:
             if not 0 <= req.index < self.N:
@@ -254,19 +283,91 @@ class FailureInjector(Node):
         if not req.now and req.start_time < 0.0:
             return self._refuse(resp, f'start_time: expected >= 0 s (or now: true), found '
                                       f'{req.start_time}')
+        try:
+            self._check_fields(TARGET_ACTUATOR, req)
+        except FaultError as exc:
+            return self._refuse(resp, str(exc))
         t_now = self.layer.k * self.dt_ns / 1e9
         start = t_now if req.now else max(req.start_time, t_now)
-        modes, eff = self.layer.pattern_after(j, int(req.mode), float(req.value))
+        faced = int(req.inner_mode) if req.mode == INTERMITTENT else int(req.mode)
+        modes, eff = self.layer.pattern_after(j, faced, float(req.value))
         ok, why = self.check(modes, eff)
         if not ok and not req.force:
             return self._refuse(resp, f'{why}; allowed: failures that keep every assumption '
                                       f'(force: true overrides)')
         e = self.layer.schedule(FailureSpec(j, int(req.mode), float(req.value), start,
-                                            float(req.duration), SOURCE_SERVICE))
+                                            float(req.duration), SOURCE_SERVICE,
+                                            int(req.inner_mode), float(req.period),
+                                            float(req.duty), bool(req.random), int(req.seed)))
         resp.accepted = True
         resp.event_id = self._new_id(e)
-        resp.message = (f'{names[j]} {MODE_NAMES[req.mode]} {req.value:g} scheduled at '
+        resp.message = (f'{names[j]} {self._what(req)} scheduled at '
                         f't = {start:g} s' + ('' if ok else f' (forced: {why})'))
+        self.get_logger().info(resp.message)
+        return resp
+
+    @staticmethod
+    def _what(req) -> str:
+        inner = f' {MODE_NAMES[req.inner_mode]}' if req.mode == INTERMITTENT else ''
+        return f'{MODE_NAMES[req.mode]}{inner} {req.value:g}'
+
+    @staticmethod
+    def _check_fields(target: int, req) -> None:
+        """The request's fields against their domains (FaultError naming the field)."""
+        for field in ('value', 'value2', 'period', 'duty', 'start_time', 'duration'):
+            if not math.isfinite(getattr(req, field)):
+                raise FaultError(field, f'expected a finite number, found {getattr(req, field)}')
+        check_fault(target, int(req.mode), float(req.value), float(req.value2),
+                    int(req.inner_mode), float(req.period), float(req.duty), bool(req.random),
+                    0.0 if req.now else float(req.start_time), float(req.duration))
+
+    def _inject_sensor(self, req: InjectFailure.Request, resp: InjectFailure.Response):
+        """A sensor fault: checked here, applied by plant_sim's sensor layer (forwarded)."""
+        names = self.sensor_names
+        if req.target != TARGET_SENSOR:
+            return self._refuse(resp, f'target: expected {TARGET_SENSOR} (sensor) with a sensor '
+                                      f'name, found {req.target}')
+        if req.actuator or req.use_index:
+            return self._refuse(resp, 'actuator: expected empty (and use_index false) with '
+                                      'target sensor: a request names an actuator or a sensor, '
+                                      'not both')
+        if not names:
+            return self._refuse(resp, f'sensor: the {self.scn.system} system has no sensor layer')
+        if self.r2c:
+            return self._refuse(resp, 'target: sensor faults need graph.interface ftc (under '
+                                      'ros2_control the controller reads joint_states)')
+        if req.sensor not in names:
+            return self._refuse(resp, f'sensor: expected one of {", ".join(names)}, found '
+                                      f'{req.sensor!r}')
+        try:
+            self._check_fields(TARGET_SENSOR, req)
+        except FaultError as exc:
+            return self._refuse(resp, str(exc))
+        why = sensor_assumption_problem(int(req.mode), float(req.value), int(req.inner_mode),
+                                        float(req.duration))
+        if why and not req.force:
+            return self._refuse(resp, f'sensor {req.sensor}: {why} (force: true overrides)')
+        # the plant has measured the step after the injector's next command step already
+        t_next = (self.layer.k + 1) * self.dt_ns / 1e9
+        start = t_next if req.now else max(float(req.start_time), t_next)
+        ev = FailureEvent()
+        ev.header.stamp = stamp_from_ns(self.layer.k * self.dt_ns)
+        ev.event_id = self.next_sensor_id
+        ev.target = TARGET_SENSOR
+        ev.sensor = req.sensor
+        ev.index = names.index(req.sensor)
+        for field in ('mode', 'value', 'value2', 'inner_mode', 'period', 'duty', 'random',
+                      'seed', 'duration'):
+            setattr(ev, field, getattr(req, field))
+        ev.start_time = start
+        ev.source = SOURCE_SERVICE
+        ev.message = f'sensor {req.sensor} {self._what(req)} requested for t = {start:g} s'
+        self.sensor_pub.publish(ev)
+        self.next_sensor_id += 1
+        resp.accepted = True
+        resp.event_id = ev.event_id
+        resp.message = (f'sensor {req.sensor} {self._what(req)} scheduled at t = {start:g} s'
+                        + (f' (forced: {why})' if why else ''))
         self.get_logger().info(resp.message)
         return resp
 

@@ -1,4 +1,13 @@
-"""plant_sim: integrates the plant; publishes plant/state and /clock.
+"""plant_sim: integrates the plant; publishes plant/state, sensors/measured and /clock.
+
+The sensor layer (:class:`ftc_ros.core.sensors.SensorLayer`, the scenario's
+``sensor_faults``) runs here, on the true state of each step: ``plant/state``
+carries the truth, ``sensors/measured`` what the controller reads (published
+first: it is the loop's message). Sensor faults injected through the failure
+injector's ``~/inject`` come on ``sensors/requests`` and take effect at their
+step, or at the next step the layer has not measured yet when that one has
+passed; each activation and expiry goes out on ``failures/events`` (target
+sensor; event ids count per target).
 
 Lockstep: publishes state k, waits for actuators/applied with step k, then
 integrates one period with it (resending state k after graph.resend_timeout).
@@ -21,12 +30,14 @@ from typing import Dict, List, Optional
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from ftc_msgs.msg import ActuatorCommand, FailureEvent, PlantState
+from ftc_msgs.msg import ActuatorCommand, FailureEvent, MeasuredState, PlantState
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
+from ..core.codes import MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES, TARGET_SENSOR
 from ..core.rng import Bernoulli
+from ..core.sensors import SensorSpec
 from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
 from ..systems import system_of
@@ -86,7 +97,7 @@ class PlantSim(Node):
         self.scn = scenario_from_parameters(self)
         self.g = graph_parameters(self)
         self.system = system_of(self.scn)
-        self.system.warm_up(self.scn, ('plant',))
+        self.system.warm_up(self.scn, ('plant', 'sensors'))
         self.mode = self.g['graph.mode']
         self.plant = self.system.plant(self.scn)
         self.names = list(self.scn.actuator_names)
@@ -97,6 +108,10 @@ class PlantSim(Node):
         self.interface = self.g['graph.interface']
         joints = check_graph_scenario(self.g, self.scn, f'<parameters of '
                                       f'{self.get_fully_qualified_name()}>')
+        self.sensors = self.system.sensors(self.scn)
+        self.sensor_ids = {e: e + 1 for e in range(getattr(self.sensors, 'n_ev', 0))}
+        self._meas: Optional[MeasuredState] = None
+        self.meas_pub = create_publisher(self, MeasuredState, 'sensors/measured', qos)
         self.pub = create_publisher(self, PlantState, 'plant/state', qos)
         self.clock_pub = create_publisher(self, Clock, '/clock', 10)
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
@@ -114,6 +129,10 @@ class PlantSim(Node):
         if self.r2c is None:
             self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied',
                                            self._applied, qos)
+            # sensor faults from ~/inject (under ros2_control the controller reads
+            # joint_states: the injector refuses them there)
+            create_subscription(self, FailureEvent, 'sensors/requests', self._sensor_request,
+                                events_qos())
         else:
             self.sub = create_subscription(self, Float64MultiArray, r2c.COMMANDS,
                                            self._commands, r2c.command_qos())
@@ -147,6 +166,77 @@ class PlantSim(Node):
                                f'{self.K} steps')
 
     # -- common -----------------------------------------------------------------------------
+    def _measure(self, k: int, x, y, y_dot, stamp) -> MeasuredState:
+        """sensors/measured of step k.
+
+        The sensor layer steps once per step: a resend or the final state reuses the message.
+        """
+        meas = self._meas
+        if meas is not None and meas.step == k:
+            meas.status = self.status
+            return meas
+        xm, ym, ydm = self.sensors.step(x, y, y_dot)
+        meas = MeasuredState()
+        meas.header.stamp = stamp
+        meas.step = k
+        meas.x = float_array(xm)
+        meas.y = float_array(ym)
+        meas.y_dot = float_array(ydm)
+        sensed = getattr(self.sensors, 'sensed', '')
+        meas.sensed = sensed
+        valid = getattr(self.sensors, 'valid', None)
+        n = len(getattr(meas, sensed)) if sensed else 0
+        meas.valid = [bool(b) for b in valid] if valid is not None else [True] * n
+        meas.status = self.status
+        self._meas = meas
+        fired = self.sensors.fired_events() if hasattr(self.sensors, 'fired_events') else []
+        for code in fired:
+            self._sensor_event(code, k)
+        return meas
+
+    def _sensor_request(self, ev: FailureEvent) -> None:
+        """A sensor fault the injector accepted: due at its step, or at the next one measured."""
+        layer = self.sensors
+        if not hasattr(layer, 'schedule'):
+            return
+        start = max(float(ev.start_time), layer.k * self.dt_ns / 1e9)   # layer.k: not measured
+        e = layer.schedule(SensorSpec(int(ev.index), int(ev.mode), float(ev.value), start,
+                                      float(ev.duration), int(ev.source), float(ev.value2),
+                                      int(ev.inner_mode), float(ev.period), float(ev.duty),
+                                      bool(ev.random), int(ev.seed)))
+        self.sensor_ids[e] = int(ev.event_id) or e + 1
+
+    def _sensor_event(self, code: int, k: int) -> None:
+        """failures/events for a sensor event that took effect (or ended) at step k."""
+        layer = self.sensors
+        e = code if code >= 0 else -code - 1
+        spec = layer.specs[e]
+        ev = FailureEvent()
+        ev.header.stamp = stamp_from_ns(k * self.dt_ns)
+        ev.event_id = self.sensor_ids.get(e, e + 1)
+        ev.target = TARGET_SENSOR
+        ev.sensor = layer.names[spec.signal]
+        ev.index = int(spec.signal)
+        ev.mode = int(spec.mode) if code >= 0 else 0
+        ev.inner_mode = int(spec.inner) if code >= 0 else 0
+        ev.value = float(spec.value)
+        ev.applied_value = float(spec.value) if code >= 0 else 0.0
+        ev.value2 = float(spec.value2)
+        ev.period = float(spec.period)
+        ev.duty = float(spec.duty)
+        ev.random = bool(spec.random)
+        ev.seed = int(spec.seed or layer.seed)
+        ev.start_time = k * self.dt_ns / 1e9
+        ev.duration = float(spec.duration)
+        ev.source = int(spec.source) if code >= 0 else SOURCE_EXPIRED
+        ev.step = k
+        what = MODE_NAMES[ev.mode] + (f' {MODE_NAMES[spec.inner]}' if spec.inner and code >= 0
+                                      else '')
+        ev.message = (f'sensor {ev.sensor} {what} {spec.value:g} at t = {ev.start_time:g} s '
+                      f'({SOURCE_NAMES[ev.source]})')
+        self.event_pub.publish(ev)
+        self.get_logger().info(ev.message)
+
     def _publish_state(self) -> None:
         k = self.plant.k
         x, y, y_dot = self.plant.state()
@@ -158,12 +248,14 @@ class PlantSim(Node):
         msg.y = float_array(y)
         msg.y_dot = float_array(y_dot)
         msg.status = self.status
+        meas = self._measure(k, x, y, y_dot, msg.header.stamp)
         if self.drop is not None and self.status == PlantState.STATUS_RUNNING and \
                 self.drop.happens(k):
             self.dropped += 1           # graph.state_drop: lost in transport, for everyone
         else:
             if self.r2c is not None:    # the loop's state message first
                 self.r2c.publish_joints(msg.header.stamp)
+            self.meas_pub.publish(meas)
             self.pub.publish(msg)
         self.last_pub_wall = wall()
         self.pub_wall[k] = self.last_pub_wall

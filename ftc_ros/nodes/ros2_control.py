@@ -61,7 +61,7 @@ OBJECT_TWIST = 'object/twist'
 #: its publisher)
 READY_NEEDS: Dict[str, Dict[str, Dict[str, int]]] = {
     'plant_sim': {'pub': {'plant/state': 1, JOINT_STATES: 3, 'actuators/applied': 1,
-                          'failures/events': 1},
+                          'failures/events': 1, 'sensors/measured': 1},
                   'sub': {COMMANDS: 1}},
     'failure_injector': {'pub': {COMMANDS: 2, 'failures/events': 1, 'failures/state': 1},
                          'sub': {CONTROLLER_COMMANDS: 1, JOINT_STATES: 1}},

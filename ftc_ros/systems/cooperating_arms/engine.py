@@ -38,6 +38,7 @@ from .controller import (KIND_ADAPTIVE, ArmsController, PatternSet,
                               arms_estimate_norms, build_pattern_set, failure_label,
                               path_jacobians)
 from ...core.jit import njit
+from ...core.sensing import sense_log, sense_step, sensor_failure_records
 from ...core.patterns import reachable_patterns
 from .manipulators import (GEO_BANGLE, STATUS_OK, STATUS_TEXT, ArmsModel, ArmsPlant, arm_ik,
                            arm_jacobian, arms_joint_states, arms_plant_step, grasp_pose, inv3)
@@ -111,28 +112,32 @@ ArmsModelBundle = namedtuple('ArmsModelBundle', 'geo lengths gravity theta sing_
 ArmsCtrlBundle = namedtuple('ArmsCtrlBundle', 'lam k0 live theta rho kh g_theta g_rho g_k '
                                               'adapt')
 #: the offline logs, (K, .) each, as one kernel argument
-ArmsLogs = namedtuple('ArmsLogs', 'x ym ymd v u est q dq')
+ArmsLogs = namedtuple('ArmsLogs', 'x ym ymd v u est q dq xmeas xvalid')
 
 
 @njit
-def arms_run_block(k0, count, dt_ns, kind, rb, mb, x, bound, cb, ab, n_ev, logs, fired_log,
-                   n_fired_log):
+def arms_run_block(k0, count, dt_ns, kind, rb, mb, x, bound, cb, ab, n_ev, sb, n_sev, sl, logs,
+                   fired_log, n_fired_log):
     """Run steps k0 .. k0+count-1 of the closed loop; returns (steps done, status, #fired).
 
     rb, mb, cb, ab: the reference, model, controller and actuator bundles
     (:data:`ArmsRefBundle`, :data:`ArmsModelBundle`, :data:`ArmsCtrlBundle`,
-    :data:`ftc_ros.core.actuators.ActBundle`); ``n_ev`` live events.
+    :data:`ftc_ros.core.actuators.ActBundle`); ``n_ev`` live events. sb, n_sev, sl: the
+    sensor layer's bundle, live events and :data:`~ftc_ros.core.sensing.SenseLog` (the
+    law feeds back the measured x).
     Logs (:data:`ArmsLogs`) are indexed by k - k0; fired_log rows: (k, event code).
     """
     ref_start, ref_goal, ref_t0, ref_T = rb
     geo, lengths, gravity, theta_true, sing_tol = mb
     lam, k0_gain, live, theta, rho, kh, g_theta, g_rho, g_k, adapting = cb
-    log_x, log_ym, log_ymd, log_v, log_u, log_est, log_q, log_dq = logs
+    log_x, log_ym, log_ymd, log_v, log_u, log_est, log_q, log_dq, log_xm, log_xv = logs
     fired = ab.fired
     dt = dt_ns / 1e9
     m = lengths.shape[0]
     n = lengths.shape[1]
     N = m * n
+    xm = np.empty(6)
+    xvalid = np.empty(6, dtype=np.bool_)
     ym = np.empty(3)
     ymd = np.empty(3)
     ymdd = np.empty(3)
@@ -154,11 +159,12 @@ def arms_run_block(k0, count, dt_ns, kind, rb, mb, x, bound, cb, ab, n_ev, logs,
             for j in range(n):
                 log_q[s, i * n + j] = q[i, j]
                 log_dq[s, i * n + j] = dq[i, j]
+        sense_step(k, s, dt_ns, x, xm, xvalid, sb, n_sev, sl, log_xm, log_xv)
         if kind == 0:
-            st = arms_adaptive_step(dt, x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam,
+            st = arms_adaptive_step(dt, xm, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam,
                                     live, theta, rho, kh, g_theta, g_rho, g_k, adapting, v)
         else:
-            st = arms_computed_torque_step(x, ym, ymd, ymdd, geo, lengths, gravity, sing_tol,
+            st = arms_computed_torque_step(xm, ym, ymd, ymdd, geo, lengths, gravity, sing_tol,
                                            lam, k0_gain, theta_true, v)
         nf = actuator_step(k, v, ab, n_ev, u)
         nfl = log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u)
@@ -185,6 +191,7 @@ class ArmsParts:
     reference: QuinticReference
     controller: ArmsController
     patterns: PatternSet
+    sensors: object = None              # the sensor layer (core.sensors.SensorLayer)
 
     def pattern_allowed(self, modes):
         """(allowed, message) for a failure set (what the failure injector asks)."""
@@ -224,7 +231,10 @@ def make_arms_controller(scn, model: ArmsModel, patterns: PatternSet,
     kind = kind or scn.kind
     return ArmsController(model, patterns, scn.lam, scn.k0, scn.gamma_theta, scn.gamma_rho,
                           scn.gamma_k, scn.dt_ns, kind=kind,
-                          theta0=scn.theta0_scale * model.theta)
+                          theta0=scn.theta0_scale * model.theta,
+                          modification=scn.modification, sigma=scn.sigma,
+                          e_mod_nu=scn.e_mod_nu, projection_bounds=scn.projection_bounds,
+                          dead_zone=scn.dead_zone)
 
 
 def build_arms_system(scn, kind: Optional[str] = None,
@@ -235,7 +245,9 @@ def build_arms_system(scn, kind: Optional[str] = None,
     plant = ArmsPlant(model, scn.x0, scn.dt_ns, scn.bound)
     act = build_actuator_layer(scn)
     ctrl = make_arms_controller(scn, model, patterns, kind)
-    return ArmsParts(scn, model, plant, act, make_reference(scn), ctrl, patterns)
+    from .system import SYSTEM
+    return ArmsParts(scn, model, plant, act, make_reference(scn), ctrl, patterns,
+                     SYSTEM.sensors(scn))
 
 
 def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = None,
@@ -251,22 +263,25 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
     P = 3 * N if ctrl.kind_id == KIND_ADAPTIVE else 0
     logs = dict(x=np.empty((K, 6)), ym=np.empty((K, 3)), ymd=np.empty((K, 3)),
                 v=np.empty((K, N)), u=np.empty((K, N)), est=np.empty((K, P)),
-                q=np.empty((K, N)), dq=np.empty((K, N)))
+                q=np.empty((K, N)), dq=np.empty((K, N)), xmeas=np.empty((K, 6)),
+                xvalid=np.empty((K, 6), dtype=np.bool_))
     fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
+    sens = sysm.sensors
+    sl = sense_log(sens, 6)
 
     rb = ArmsRefBundle(ref.start, ref.goal, ref.t0, ref.T)
     mb = ArmsModelBundle(md.geo, md.lengths, md.gravity, md.theta, md.sing_tol)
     cb = ArmsCtrlBundle(ctrl.lam, ctrl.k0, ctrl.live, ctrl.theta, ctrl.rho, ctrl.kh,
                         ctrl.g_theta, ctrl.g_rho, ctrl.g_k, ctrl.adapt)
 
-    def block(k, cnt, sl, nfl):
+    def block(k, cnt, rows, nfl):
         return arms_run_block(k, cnt, scn.dt_ns, ctrl.kind_id, rb, mb, pl.x, pl.bound, cb,
-                              act.bundle, act.n_ev,
-                              ArmsLogs(*(logs[f][sl] for f in ArmsLogs._fields)), fired_log,
+                              act.bundle, act.n_ev, sens.bundle, sens.n_ev, sl,
+                              ArmsLogs(*(logs[f][rows] for f in ArmsLogs._fields)), fired_log,
                               nfl)
     k, status, nfl = drive_blocks(K, block, logs)
     # keep the role objects' step counters in step with the compiled loop
-    pl.k = ctrl.k = act.k = k
+    pl.k = ctrl.k = act.k = sens.k = k
     pl.status = status
     t = (np.arange(k, dtype=np.int64) * np.int64(scn.dt_ns)) / 1e9
     y = logs['x'][:, 0:3].copy()
@@ -277,7 +292,11 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
         estimate_names=ctrl.estimate_names if P else [],
         actuator_names=list(scn.actuator_names), output_names=['x', 'y', 'phi'],
         state_names=['x', 'y', 'phi', 'x_dot', 'y_dot', 'phi_dot'],
-        failures=failure_records(act, fired_log[:nfl], scn.dt_ns),
+        failures=sorted(failure_records(act, fired_log[:nfl], scn.dt_ns) +
+                        sensor_failure_records(sens, sl.fired_log[:sl.nfl[0]], scn.dt_ns),
+                        key=lambda f: f.step),
+        sensed='x', sensor_names=list(scn.sensor_names), measured=logs['xmeas'],
+        measured_valid=logs['xvalid'],
         extra={'velocity_error': logs['x'][:, 3:6] - logs['ymd'], 'joint_q': logs['q'],
                'joint_dq': logs['dq'], 'reference_velocity': logs['ymd']})
     if status != 0:

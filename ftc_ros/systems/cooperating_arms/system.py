@@ -55,7 +55,9 @@ class CooperatingArmsSystem(System):
     def check(self, scn):
         """Reach and singularity along the path, the pattern set, every scheduled pattern."""
         from .engine import check_arms_scenario
-        return check_arms_scenario(scn)
+        rep = check_arms_scenario(scn)
+        rep.general.extend(self.sensor_problems(scn))
+        return rep
 
     def pattern_checker(self, scn):
         """Refuses patterns the law does not carry (pruned, too many failures)."""

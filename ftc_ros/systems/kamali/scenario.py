@@ -6,15 +6,17 @@ are in ``docs/kamali2017.md``; the conventions are :mod:`ftc_ros.scenario`'s.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Dict, List
+from typing import Dict, List, Optional
 
 import numpy as np
 
 from ...core.actuators import FailureSpec
 from ...core.expr import Signal, VectorSignal
 from ...params import Field, validate
-from ...scenario import (FAILURE_SCHEMA, ScenarioError, common_schema, parse_actuators,
-                         parse_failures, parse_signal, scenario_dt_ns)
+from ...scenario import (FAILURE_SCHEMA, ScenarioError, SensorFaults, common_schema,
+                         parse_actuators, parse_failures, parse_sensor_faults, parse_signal,
+                         parse_variants,
+                         scenario_dt_ns)
 
 KAMALI_SCHEMA: Dict[str, Field] = {
     **common_schema('kamali'),
@@ -87,6 +89,32 @@ KAMALI_SCHEMA: Dict[str, Field] = {
                                      'period (the plant holds it), then the filters H_M(s), '
                                      'the regressor and the estimates advance in S steps of '
                                      'dt/S with e, y, r held (1 = one step per period)'),
+    'controller.modification': Field('str', required=False, default='none',
+                                     choices=['none', 'sigma', 'e_mod', 'projection',
+                                              'dead_zone'],
+                                     doc='robust modification of the adaptive law (43) and of '
+                                         "the integral term: none (the paper's law), sigma, "
+                                         'e_mod, projection or dead_zone (docs/kamali2017.md, '
+                                         '"Robust modifications")'),
+    'controller.sigma': Field('float', required=False, default=None, min=0.0,
+                              min_exclusive=True,
+                              doc='sigma-modification: leak - sigma Gamma_i theta_i '
+                                  '(integral: - sigma integral); needed by modification sigma'),
+    'controller.e_mod_nu': Field('float', required=False, default=None, min=0.0,
+                                 min_exclusive=True,
+                                 doc='e-modification: leak - nu |e| Gamma_i theta_i (integral: '
+                                     '- nu |e| integral); needed by modification e_mod'),
+    'controller.projection_bounds': Field('float[]', required=False, default=None, min=0.0,
+                                          min_exclusive=True,
+                                          size=lambda p: p['plant.num_outputs'] + 1,
+                                          doc='projection: radius M_g of the ball |.| <= M_g '
+                                              'of each estimate group theta_1 .. theta_M, '
+                                              'then the integral vector; needed by '
+                                              'modification projection'),
+    'controller.dead_zone': Field('float', required=False, default=None, min=0.0,
+                                  min_exclusive=True,
+                                  doc='dead zone e0: no adaptation while |e| <= e0; needed by '
+                                      'modification dead_zone'),
     'controller.freeze_time': Field('float', required=False, default=50.0, min=0.0,
                                     doc='frozen baseline: adaptation stops at this time'),
     'report.recovery_threshold': Field('float', required=False, default=1e-2, min=0.0,
@@ -99,7 +127,7 @@ KAMALI_SCHEMA: Dict[str, Field] = {
 
 
 @dataclass
-class KamaliScenario:
+class KamaliScenario(SensorFaults):
     """Typed Kamali 2017 scenario (eq. (1), (5), (8), (12), (37), (43))."""
 
     file: str
@@ -138,6 +166,11 @@ class KamaliScenario:
     freeze_time: float
     recovery_threshold: float
     substeps: int = 1
+    modification: str = 'none'
+    sigma: Optional[float] = None
+    e_mod_nu: Optional[float] = None
+    projection_bounds: Optional[np.ndarray] = None
+    dead_zone: Optional[float] = None
     baselines: List[str] = field(default_factory=list)
     text: str = ''
 
@@ -180,6 +213,25 @@ class KamaliScenario:
         return build_scenario(p, self.file, self.text)
 
 
+#: the parameter each robust modification needs (docs/kamali2017.md, "Robust modifications")
+MODIFICATION_KEYS = {'sigma': 'controller.sigma', 'e_mod': 'controller.e_mod_nu',
+                     'projection': 'controller.projection_bounds',
+                     'dead_zone': 'controller.dead_zone'}
+
+
+def modification_params(p: Dict[str, object], file: str) -> Dict[str, object]:
+    """The modification's fields of the typed scenario; its parameter must be given."""
+    mod = p['controller.modification']
+    key = MODIFICATION_KEYS.get(mod)
+    if key is not None and p[key] is None:
+        raise ScenarioError(f'{file}: {key}: expected a value with controller.modification = '
+                            f'{mod} ({KAMALI_SCHEMA[key].doc}), found none')
+    b = p['controller.projection_bounds']
+    return dict(modification=mod, sigma=p['controller.sigma'], e_mod_nu=p['controller.e_mod_nu'],
+                projection_bounds=None if b is None else np.asarray(b, float),
+                dead_zone=p['controller.dead_zone'])
+
+
 def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '') -> KamaliScenario:
     """Typed scenario from a validated flat parameter dict (raises ScenarioError)."""
     p = validate(dict(p), KAMALI_SCHEMA, file)
@@ -198,6 +250,8 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
         raise ScenarioError(f'{file}: controller.lambda: expected a Hurwitz polynomial, found '
                             f'roots {np.roots(lam).tolist()}')
     failures = parse_failures(p, names, file)
+    parse_sensor_faults(p, [f'y{i + 1}' for i in range(M)], file)   # checked now, built on use
+    parse_variants(p, KAMALI_SCHEMA, file)
     delay = parse_signal(p['plant.delay'], 'plant.delay', file)
     dist_texts = p['plant.disturbance'] or []
     for i, s in enumerate(dist_texts):
@@ -224,6 +278,6 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
         sign_d=np.asarray(p['controller.sign_d'], float), robust=p['controller.robust'],
         robust_boundary=p['controller.robust_boundary'],
         theta0=p['controller.theta0'], freeze_time=p['controller.freeze_time'],
-        substeps=p['controller.substeps'],
+        substeps=p['controller.substeps'], **modification_params(p, file),
         recovery_threshold=p['report.recovery_threshold'],
         baselines=list(p['report.baselines'] or []), text=text)

@@ -63,7 +63,9 @@ class KamaliSystem(System):
     def check(self, scn):
         """A1-A4, A6 for every reachable pattern and the delay bounds."""
         from .assumptions import check_scenario
-        return check_scenario(scn)
+        rep = check_scenario(scn)
+        rep.general.extend(self.sensor_problems(scn))
+        return rep
 
     def pattern_checker(self, scn):
         """A1, A2, A4, A6 for the failure set the injector is asked for."""
