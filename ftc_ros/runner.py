@@ -25,8 +25,11 @@ def run_baselines(scn) -> Dict[str, RunResult]:
 
 def variant_scenarios(scn) -> Dict[str, object]:
     """The scenarios of ``report.variants`` by label, each built (and so checked) in full."""
+    from .scenario import parse_variants
+    from .systems import system_of
     out = {}
-    for label, over in getattr(scn, 'variants', []) or []:
+    params = getattr(scn, 'params', None) or {}
+    for label, over in parse_variants(params, system_of(scn).schema, scn.file):
         out[label] = scn.with_params({**over, 'report.variants': None})
     return out
 

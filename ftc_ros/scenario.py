@@ -221,12 +221,6 @@ class SensorFaults:
         return parse_sensor_faults(self.params, self.sensor_names, self.file)
 
     @property
-    def variants(self) -> List[tuple]:
-        """``report.variants``: (label, parameter overrides) of the comparison runs."""
-        from .systems import system_of
-        return parse_variants(self.params, system_of(self).schema, self.file)
-
-    @property
     def faults_seed(self) -> int:
         """``faults.seed``: the seed of random faults that give none of their own."""
         return int(self.params.get('faults.seed') or 0)
@@ -241,7 +235,22 @@ def load_with(path, overrides: Optional[Sequence[str]], schema, build):
     params = load_params_file(path).params_for(None)
     if overrides:
         params = apply_overrides(params, list(overrides), schema)
-    return build(params, path, Path(path).read_text())
+    return check_sensor_support(build(params, path, Path(path).read_text()), path)
+
+
+def check_sensor_support(scn, file: str):
+    """``scn``, or a ScenarioError when it schedules sensor faults its system cannot apply.
+
+    A system supports them with the :class:`SensorFaults` mixin on its scenario class (and
+    the sensor layer in its offline loop: docs/adding_a_system.md); an outside system
+    without it gets the identity sensor layer, which would ignore the schedule.
+    """
+    params = getattr(scn, 'params', None) or {}
+    if params.get('sensor_faults.signals') and getattr(scn, 'SENSED', None) is None:
+        raise ScenarioError(f'{file}: sensor_faults.signals: expected none: system '
+                            f'{getattr(scn, "system", "?")} has no sensor layer (its scenario '
+                            f'class lacks ftc_ros.scenario.SensorFaults)')
+    return scn
 
 
 #: actuator limit when the file gives none
@@ -301,7 +310,7 @@ def build_scenario(params: Dict[str, object], file: str = '<memory>', text: str 
     """Typed scenario of any registered system from a flat parameter dict."""
     from .systems import system_named
     system = system_named(params.get('scenario.system'), f'{file}: scenario.system')
-    return system.build_scenario(params, file, text)
+    return check_sensor_support(system.build_scenario(params, file, text), file)
 
 
 def common_schema(system_name: str) -> Dict[str, Field]:
@@ -318,7 +327,7 @@ def common_schema(system_name: str) -> Dict[str, Field]:
 
 
 __all__ = ['BIG', 'FAILURE_SCHEMA', 'ScenarioError', 'SensorFaults', 'ParamsError',
-           'build_scenario',
+           'build_scenario', 'check_sensor_support',
            'common_schema', 'load_scenario', 'load_with', 'parse_actuators', 'parse_failures',
            'parse_sensor_faults', 'parse_signal', 'parse_variants', 'scenario_dt_ns']
 

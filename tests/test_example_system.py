@@ -124,6 +124,15 @@ def test_scenario_object_has_what_the_interface_names(scn):
 
 # -- (b) offline ----------------------------------------------------------------------------
 
+def test_sensor_faults_are_refused_for_a_system_without_a_sensor_layer(scn):
+    """The example's scenario class has no SensorFaults mixin: a schedule it would ignore
+    is refused at load, naming the key."""
+    from ftc_ros.scenario import ScenarioError, load_scenario
+    with pytest.raises(ScenarioError, match='sensor_faults.signals: expected none'):
+        load_scenario(SCENARIO, ['sensor_faults.signals=["y1"]', 'sensor_faults.modes=["bias"]',
+                                 'sensor_faults.values=[0.1]', 'sensor_faults.times=[1.0]'])
+
+
 def test_offline_recovers_after_each_failure_and_beats_fixed_gains(scn, offline):
     from ftc_ros.report import compute_metrics
     res, fixed = offline

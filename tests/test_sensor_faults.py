@@ -94,6 +94,19 @@ def test_non_finite_fault_values_are_refused_by_the_params_loader():
         assert key in str(exc.value)
 
 
+@pytest.mark.parametrize('entry,text', [
+    ('controller.nonsense=1.0', 'report.variants[0]: --set: controller.nonsense: expected a'),
+    ('controller.modification=wobble', 'report.variants[0]: --set: controller.modification: '
+                                       "expected one of 'none'"),
+    ('report.variants=["x=1"]', 'a variant cannot set report.variants'),
+    ('  ;  ', 'report.variants[0]: expected KEY=VALUE items'),
+])
+def test_bad_report_variant_is_refused_at_load(entry, text):
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(KAMALI, [f'report.variants={json.dumps([entry])}'])
+    assert text in str(exc.value)
+
+
 def test_check_refuses_a_permanent_stuck_sensor_and_a_negative_scale():
     for mode, val in (('stuck', 0.0), ('dropout', 0.0), ('garbage', -1.0)):
         scn = load_scenario(KAMALI, _sets(signals=['y2'], modes=[mode], values=[val],

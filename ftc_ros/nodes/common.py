@@ -157,7 +157,8 @@ def scenario_from_parameters(node: Node):
                                                            default=None)})
     system = system_named(sys_p.get('scenario.system'), f'{where}: scenario.system')
     values = declare_schema(node, system.schema)
-    return system.build_scenario(values, where)
+    from ..scenario import check_sensor_support
+    return check_sensor_support(system.build_scenario(values, where), where)
 
 
 def graph_parameters(node: Node) -> Dict[str, object]:
