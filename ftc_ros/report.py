@@ -964,7 +964,8 @@ def tracking_floor(result: RunResult, t_from: float | None = None) -> float | No
     return float(np.sqrt(np.mean(en[m] ** 2))) if m.any() else None
 
 
-def plot_variants(result: RunResult, variants: Mapping[str, RunResult], path: str) -> None:
+def plot_variants(result: RunResult, variants: Mapping[str, RunResult], path: str,
+                  main_label: str | None = None) -> None:
     """``variants.png``: ||theta|| (all groups) and the moving RMS of ||e||, per run.
 
     This run and each ``report.variants`` run: the comparison the long noisy runs
@@ -981,7 +982,7 @@ def plot_variants(result: RunResult, variants: Mapping[str, RunResult], path: st
     fig, axes, ncols = _panels(2, what='estimate norm ||theta|| and tracking error ||e||: '
                                        'this run and the report.variants runs',
                                result=result, t_div=t_div, row_h=3.3)
-    runs = [(f'{result.controller} (this run)', result), *variants.items()]
+    runs = [(f'{main_label or result.controller} (this run)', result), *variants.items()]
     t0 = float(result.t[0]) if result.steps else 0.0
     # the floor's window: the last quarter of the longest run, the same for every run
     t1 = max([float(r.t[-1]) for _, r in runs if r.steps] or [1.0])
@@ -1157,7 +1158,8 @@ class ReportJob:
     def __init__(self, result: RunResult, out_dir, *,
                  baselines: Mapping[str, RunResult] | None = None,
                  thresholds: Mapping[str, object] | None = None, processes: int = 1,
-                 variants: Mapping[str, RunResult] | None = None):
+                 variants: Mapping[str, RunResult] | None = None,
+                 main_label: str | None = None):
         self.result = result
         self.out_dir = os.fspath(out_dir)
         os.makedirs(self.out_dir, exist_ok=True)
@@ -1181,7 +1183,8 @@ class ReportJob:
         if _has_timing(result):
             jobs.append(('timing.png', lambda p: plot_timing(result, p)))
         if variants:
-            jobs.append(('variants.png', lambda p: plot_variants(result, variants, p)))
+            jobs.append(('variants.png', lambda p: plot_variants(result, variants, p,
+                                                                 main_label)))
         self.jobs = [(name, job, os.path.join(self.out_dir, name)) for name, job in jobs]
         self._pool = self._async = None
         n = min(int(processes), len(self.jobs))

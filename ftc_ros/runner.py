@@ -59,9 +59,11 @@ def write_run(result: RunResult, scn, out: Path, baselines=None, processes: int 
     from .params import to_params_yaml
     from .report import ReportJob
     out = Path(out)
+    mod = (getattr(scn, 'params', None) or {}).get('controller.modification')
     report = ReportJob(result, out / 'report', baselines=baselines or None,
                        thresholds={'recovery': scn.recovery_threshold}, processes=processes,
-                       variants=variants or None)
+                       variants=variants or None,
+                       main_label=f'modification={mod}' if mod else None)
     # the bag records the parameters the run used (file plus --set), as a params file
     text = f'# {scn.file} as run\n' + to_params_yaml({k: v for k, v in scn.params.items()
                                                       if v is not None})

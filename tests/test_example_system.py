@@ -125,8 +125,11 @@ def test_scenario_object_has_what_the_interface_names(scn):
 # -- (b) offline ----------------------------------------------------------------------------
 
 def test_sensor_faults_are_refused_for_a_system_without_a_sensor_layer(scn):
-    """The example's scenario class has no SensorFaults mixin: a schedule it would ignore
-    is refused at load, naming the key."""
+    """A sensor-fault schedule the example's scenario class cannot apply is refused.
+
+    It has no SensorFaults mixin, so its sensor layer is the identity: refused at load,
+    naming the key, rather than ignored.
+    """
     from ftc_ros.scenario import ScenarioError, load_scenario
     with pytest.raises(ScenarioError, match='sensor_faults.signals: expected none'):
         load_scenario(SCENARIO, ['sensor_faults.signals=["y1"]', 'sensor_faults.modes=["bias"]',
