@@ -55,9 +55,10 @@ DEFAULT_THRESHOLDS: dict[str, object] = {
     'last_window': 50.0,    # max ||e|| over the final ... s (final half if the run is shorter)
     'after': None,          # times t for max ||e|| over [t, end]; None: [60] if the run is longer
 }
-#: Names of the figures :func:`write_report` writes (timing only for realtime results).
+#: Names of the figures :func:`write_report` writes (timing only for realtime results; besides
+#: them variants.png with report.variants runs, and a system's own figures).
 FIGURES = ('outputs.png', 'error.png', 'states.png', 'inputs.png', 'estimates.png',
-           'timing.png', 'variants.png')
+           'timing.png')
 
 _DPI = 110
 _FAIL_COLOR = '0.35'
@@ -907,7 +908,7 @@ def estimate_growth(result: RunResult) -> float | None:
     return float(b / a)
 
 
-#: drift test of the long noisy runs (docs/kamali2017.md): growth <= this is "bounded"
+#: drift test of the long noisy runs (the noise study in docs/): growth <= this is "bounded"
 GROWTH_BOUNDED = 1.05
 
 
