@@ -159,12 +159,15 @@ def arms_run_block(k0, count, dt_ns, kind, rb, mb, x, bound, cb, ab, n_ev, sb, n
             for j in range(n):
                 log_q[s, i * n + j] = q[i, j]
                 log_dq[s, i * n + j] = dq[i, j]
-        sense_step(k, s, dt_ns, x, xm, xvalid, sb, n_sev, sl, log_xm, log_xv)
+        xs = x              # no sensor fault in the run: measured is true (logged as x)
+        if n_sev > 0:
+            sense_step(k, s, dt_ns, x, xm, xvalid, sb, n_sev, sl, log_xm, log_xv)
+            xs = xm
         if kind == 0:
-            st = arms_adaptive_step(dt, xm, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam,
+            st = arms_adaptive_step(dt, xs, ym, ymd, ymdd, geo, lengths, gravity, sing_tol, lam,
                                     live, theta, rho, kh, g_theta, g_rho, g_k, adapting, v)
         else:
-            st = arms_computed_torque_step(xm, ym, ymd, ymdd, geo, lengths, gravity, sing_tol,
+            st = arms_computed_torque_step(xs, ym, ymd, ymdd, geo, lengths, gravity, sing_tol,
                                            lam, k0_gain, theta_true, v)
         nf = actuator_step(k, v, ab, n_ev, u)
         nfl = log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u)
@@ -263,10 +266,11 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
     P = 3 * N if ctrl.kind_id == KIND_ADAPTIVE else 0
     logs = dict(x=np.empty((K, 6)), ym=np.empty((K, 3)), ymd=np.empty((K, 3)),
                 v=np.empty((K, N)), u=np.empty((K, N)), est=np.empty((K, P)),
-                q=np.empty((K, N)), dq=np.empty((K, N)), xmeas=np.empty((K, 6)),
-                xvalid=np.empty((K, 6), dtype=np.bool_))
-    fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
+                q=np.empty((K, N)), dq=np.empty((K, N)))
     sens = sysm.sensors
+    km = K if sens.n_ev else 0      # measured logs only with sensor faults (else = x)
+    logs.update(xmeas=np.empty((km, 6)), xvalid=np.empty((km, 6), dtype=np.bool_))
+    fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
     sl = sense_log(sens, 6)
 
     rb = ArmsRefBundle(ref.start, ref.goal, ref.t0, ref.T)
@@ -295,8 +299,9 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
         failures=sorted(failure_records(act, fired_log[:nfl], scn.dt_ns) +
                         sensor_failure_records(sens, sl.fired_log[:sl.nfl[0]], scn.dt_ns),
                         key=lambda f: f.step),
-        sensed='x', sensor_names=list(scn.sensor_names), measured=logs['xmeas'],
-        measured_valid=logs['xvalid'],
+        sensed='x', sensor_names=list(scn.sensor_names),
+        measured=logs['xmeas'] if km else logs['x'],
+        measured_valid=logs['xvalid'] if km else np.ones(logs['x'].shape, dtype=bool),
         extra={'velocity_error': logs['x'][:, 3:6] - logs['ymd'], 'joint_q': logs['q'],
                'joint_dq': logs['dq'], 'reference_velocity': logs['ymd']})
     if status != 0:

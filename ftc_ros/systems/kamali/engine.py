@@ -94,8 +94,11 @@ def run_block(k0, count, dt_ns, rtab, dtab, ftab, rb, C, pb, cb, ab, n_ev, sb, n
             logs.ym[s, i] = ymk[i]
         for i in range(r.shape[0]):
             logs.r[s, i] = r[i]
-        sense_step(k, s, dt_ns, y, yms, yvalid, sb, n_sev, sl, logs.ymeas, logs.yvalid)
-        kamali_step(k, dt, yms, ymk, r, cb, v)
+        if n_sev > 0:
+            sense_step(k, s, dt_ns, y, yms, yvalid, sb, n_sev, sl, logs.ymeas, logs.yvalid)
+            kamali_step(k, dt, yms, ymk, r, cb, v)
+        else:           # no sensor fault in the run: measured is true (logged as y)
+            kamali_step(k, dt, y, ymk, r, cb, v)
         nf = actuator_step(k, v, ab, n_ev, u)
         nfl = log_actuation(k, s, nf, ab.fired, fired_log, nfl, v, u, logs.v, logs.u)
         theta_norms(cb.theta, cb.offs, cb.integ, logs.est[s])
@@ -175,10 +178,12 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
     P = ctrl.offs.shape[0]
     logs = dict(x=np.empty((K, n)), y=np.empty((K, M)), r=np.empty((K, Mr)),
                 ym=np.empty((K, M)), v=np.empty((K, N)), u=np.empty((K, N)),
-                est=np.empty((K, P)), ymeas=np.empty((K, M)),
-                yvalid=np.empty((K, M), dtype=np.bool_))
-    fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
+                est=np.empty((K, P)))
     sens = sysm.sensors
+    # the measured logs only for a run with sensor faults (else measured = y, bit for bit)
+    km = K if sens.n_ev else 0
+    logs.update(ymeas=np.empty((km, M)), yvalid=np.empty((km, M), dtype=np.bool_))
+    fired_log = np.zeros((4 * act.n_ev + 16, 2), dtype=np.int64)
     sl = sense_log(sens, M)
 
     rb = RefBundle(ref.ym, ref.a, ref.phi, ref.gam)
@@ -200,8 +205,9 @@ def run_offline(scn, kind: Optional[str] = None, duration: Optional[float] = Non
         u=logs['u'], estimate_norms=logs['est'], estimate_names=ctrl.estimate_names,
         actuator_names=list(scn.actuator_names),
         output_names=scn.output_names, state_names=scn.state_names, failures=failures,
-        sensed='y', sensor_names=list(scn.sensor_names), measured=logs['ymeas'],
-        measured_valid=logs['yvalid'])
+        sensed='y', sensor_names=list(scn.sensor_names),
+        measured=logs['ymeas'] if km else logs['y'],
+        measured_valid=logs['yvalid'] if km else np.ones(logs['y'].shape, dtype=bool))
     if status != 0:
         res.status = STATUS_DIVERGED
         res.message = (f'{plant_mod.STATUS_TEXT.get(status, "plant error")} at t = '
