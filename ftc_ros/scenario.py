@@ -88,6 +88,57 @@ FAILURE_SCHEMA: Dict[str, Field] = {
                                  'in variants.png'),
 }
 
+def modification_schema(law: str, leak: str, error: str, groups: str, bounds_size,
+                        docs: str) -> Dict[str, Field]:
+    """The ``controller.modification`` keys of an adaptive law (:mod:`ftc_ros.core.modifications`).
+
+    ``law``: what is modified; ``leak``: the estimate term a leak multiplies (``Gamma
+    Theta``); ``error``: the error norm the e-modification and the dead zone use;
+    ``groups``: the estimate groups in projection_bounds' order; ``bounds_size``: their
+    count (a Field size); ``docs``: the docs file with the equations.
+    """
+    pos = {'required': False, 'default': None, 'min': 0.0, 'min_exclusive': True}
+    return {
+        'controller.modification': Field(
+            'str', required=False, default='none',
+            choices=['none', 'sigma', 'e_mod', 'projection', 'dead_zone'],
+            doc=f"robust modification of {law}: none (the paper's law), sigma, e_mod, "
+                f'projection or dead_zone ({docs}, "Robust modifications")'),
+        'controller.sigma': Field('float', **pos, doc=f'sigma-modification: leak - sigma {leak}; '
+                                                      f'needed by modification sigma'),
+        'controller.e_mod_nu': Field('float', **pos,
+                                     doc=f'e-modification: leak - nu {error} {leak}; needed by '
+                                         f'modification e_mod'),
+        'controller.projection_bounds': Field(
+            'float[]', **pos, size=bounds_size,
+            doc=f'projection: radius M_g of the ball |.| <= M_g of each estimate group '
+                f'({groups}); needed by modification projection'),
+        'controller.dead_zone': Field('float', **pos,
+                                      doc=f'dead zone e0: no adaptation while {error} <= e0; '
+                                          f'needed by modification dead_zone'),
+    }
+
+
+#: the parameter each robust modification needs
+MODIFICATION_KEYS = {'sigma': 'controller.sigma', 'e_mod': 'controller.e_mod_nu',
+                     'projection': 'controller.projection_bounds',
+                     'dead_zone': 'controller.dead_zone'}
+
+
+def modification_params(p: Dict[str, object], schema, file: str) -> Dict[str, object]:
+    """The modification's fields of a typed scenario; the parameter it needs must be given."""
+    import numpy as np
+    mod = p['controller.modification']
+    key = MODIFICATION_KEYS.get(mod)
+    if key is not None and p[key] is None:
+        raise ScenarioError(f'{file}: {key}: expected a value with controller.modification = '
+                            f'{mod} ({schema[key].doc}), found none')
+    b = p['controller.projection_bounds']
+    return dict(modification=mod, sigma=p['controller.sigma'], e_mod_nu=p['controller.e_mod_nu'],
+                projection_bounds=None if b is None else np.asarray(b, float),
+                dead_zone=p['controller.dead_zone'])
+
+
 def _nfail(p: dict) -> int:
     names = p.get('failures.actuators')
     return len(names) if names else 0
@@ -327,7 +378,7 @@ def common_schema(system_name: str) -> Dict[str, Field]:
 
 
 __all__ = ['BIG', 'FAILURE_SCHEMA', 'ScenarioError', 'SensorFaults', 'ParamsError',
-           'build_scenario', 'check_sensor_support',
+           'build_scenario', 'check_sensor_support', 'modification_params', 'modification_schema',
            'common_schema', 'load_scenario', 'load_with', 'parse_actuators', 'parse_failures',
            'parse_sensor_faults', 'parse_signal', 'parse_variants', 'scenario_dt_ns']
 

@@ -71,17 +71,13 @@ import numpy as np
 
 from ...core.actuators import FAILED_MODES, LOSS_OF_EFFECTIVENESS, MODE_NAMES
 from ...core.jit import njit
+from ...core.modifications import MOD_NONE, resolve_modification
 from .manipulators import STATUS_OK, STATUS_TEXT, ArmsModel, arms_kinematics, inv3, \
     task_regressor
 
 KIND_ADAPTIVE, KIND_COMPUTED_TORQUE = 0, 1
 KIND_NAMES = {'adaptive': KIND_ADAPTIVE, 'computed_torque': KIND_COMPUTED_TORQUE}
 
-#: robust modifications of eq. (14)-(16) (``controller.modification``, docs/cooperating_arms.md,
-#: "Robust modifications"): 0 is the paper's law unmodified
-MOD_NONE, MOD_SIGMA, MOD_E_MOD, MOD_PROJECTION, MOD_DEAD_ZONE = 0, 1, 2, 3, 4
-MOD_NAMES = {'none': MOD_NONE, 'sigma': MOD_SIGMA, 'e_mod': MOD_E_MOD,
-             'projection': MOD_PROJECTION, 'dead_zone': MOD_DEAD_ZONE}
 #: layout of the law vector g_k: the gains gamma_K of eq. (16) (3), then, with a
 #: modification only, [code, sigma or nu, e0, bounds (3 N: theta_j, rho_j, K_j)]; every
 #: kernel that takes g_k so receives the modification (:class:`ArmsController`)
@@ -729,37 +725,12 @@ class ArmsController:
 
         ``none`` leaves g_k the 3 gains of eq. (16): the paper's law bit for bit.
         """
-        if modification not in MOD_NAMES:
-            raise ValueError(f'controller.modification: expected one of '
-                             f'{", ".join(MOD_NAMES)}, found {modification!r}')
-        self.modification = modification
-        if modification == 'none':
+        m = resolve_modification(modification, sigma, e_mod_nu, projection_bounds, dead_zone,
+                                 self.estimate_names)
+        self.modification = m.name
+        if m.code == MOD_NONE:
             return
-        N = self.model.N
-        rate = e0 = 0.0
-        bounds = np.zeros(3 * N)
-        need = {'sigma': ('controller.sigma', sigma), 'e_mod': ('controller.e_mod_nu', e_mod_nu),
-                'dead_zone': ('controller.dead_zone', dead_zone)}
-        if modification in need:
-            key, val = need[modification]
-            if val is None or not float(val) > 0.0 or not math.isfinite(float(val)):
-                raise ValueError(f'{key}: expected a float > 0 with controller.modification = '
-                                 f'{modification}, found {val!r}')
-            if modification == 'dead_zone':
-                e0 = float(val)
-            else:
-                rate = float(val)
-        else:
-            b = None if projection_bounds is None else np.asarray(projection_bounds, float)
-            if b is None or b.shape != (3 * N,) or not np.all(b > 0.0) \
-                    or not np.all(np.isfinite(b)):
-                raise ValueError(f'controller.projection_bounds: expected {3 * N} floats > 0 '
-                                 f'(one per estimate group: {", ".join(self.estimate_names)}) '
-                                 f'with controller.modification = projection, found '
-                                 f'{projection_bounds!r}')
-            bounds[:] = b
-        self.g_k = np.concatenate([self.g_k, [float(MOD_NAMES[modification]), rate, e0],
-                                   bounds])
+        self.g_k = np.concatenate([self.g_k, [float(m.code), m.rate, m.e0], m.bounds])
 
     @property
     def N(self) -> int:

@@ -20,7 +20,8 @@ import numpy as np
 
 from ...core.actuators import FailureSpec
 from ...params import Field, ParamsError, validate
-from ...scenario import (FAILURE_SCHEMA, ScenarioError, SensorFaults, common_schema, load_with,
+from ...scenario import (FAILURE_SCHEMA, ScenarioError, SensorFaults, common_schema,
+                         modification_params, modification_schema, load_with,
                          parse_actuators, parse_failures, parse_sensor_faults, parse_variants,
                          scenario_dt_ns)
 N_C = 3
@@ -106,31 +107,10 @@ ARMS_SCHEMA: Dict[str, Field] = {
     'controller.theta0_scale': Field('float', required=False, default=1.0, min=0.0,
                                      doc='initial theta estimate of the failure-free pattern: '
                                          'this factor times the true theta_z'),
-    'controller.modification': Field('str', required=False, default='none',
-                                     choices=['none', 'sigma', 'e_mod', 'projection',
-                                              'dead_zone'],
-                                     doc='robust modification of eq. (14)-(16) (theta, rho '
-                                         "and K alike): none (the paper's law), sigma, "
-                                         'e_mod, projection or dead_zone '
-                                         '(docs/cooperating_arms.md, "Robust modifications")'),
-    'controller.sigma': Field('float', required=False, default=None, min=0.0,
-                              min_exclusive=True,
-                              doc='sigma-modification: leak - sigma Gamma Theta of every '
-                                  'estimate; needed by modification sigma'),
-    'controller.e_mod_nu': Field('float', required=False, default=None, min=0.0,
-                                 min_exclusive=True,
-                                 doc='e-modification: leak - nu |r_z| Gamma Theta; needed by '
-                                     'modification e_mod'),
-    'controller.projection_bounds': Field('float[]', required=False, default=None, min=0.0,
-                                          min_exclusive=True, size=lambda p: 3 * _mn(p),
-                                          doc='projection: radius of the ball |.| <= M_g of '
-                                              'each estimate group theta_j (n m), rho_j '
-                                              '(n m), K_j (n m), actuator order; needed by '
-                                              'modification projection'),
-    'controller.dead_zone': Field('float', required=False, default=None, min=0.0,
-                                  min_exclusive=True,
-                                  doc='dead zone e0: no adaptation while |r_z| <= e0 '
-                                      '(r_z of eq. (10)); needed by modification dead_zone'),
+    **modification_schema(
+        'eq. (14)-(16) (theta, rho and K alike)', 'Gamma Theta', '|r_z| (eq. (10))',
+        'theta_j (n m), rho_j (n m), K_j (n m), actuator order', lambda p: 3 * _mn(p),
+        'docs/cooperating_arms.md'),
     'controller.max_failures': Field('int', required=False, default=None, min=0,
                                      doc='largest failure set the law carries '
                                          '(default n m - n_c)'),
@@ -237,25 +217,6 @@ def _arr(p, key, shape, default=0.0):
     return np.asarray(val, dtype=float).reshape(shape)
 
 
-#: the parameter each robust modification needs (docs/cooperating_arms.md)
-MODIFICATION_KEYS = {'sigma': 'controller.sigma', 'e_mod': 'controller.e_mod_nu',
-                     'projection': 'controller.projection_bounds',
-                     'dead_zone': 'controller.dead_zone'}
-
-
-def modification_params(p: Dict[str, object], file: str) -> Dict[str, object]:
-    """The modification's fields of the typed scenario; its parameter must be given."""
-    mod = p['controller.modification']
-    key = MODIFICATION_KEYS.get(mod)
-    if key is not None and p[key] is None:
-        raise ScenarioError(f'{file}: {key}: expected a value with controller.modification = '
-                            f'{mod} ({ARMS_SCHEMA[key].doc}), found none')
-    b = p['controller.projection_bounds']
-    return dict(modification=mod, sigma=p['controller.sigma'], e_mod_nu=p['controller.e_mod_nu'],
-                projection_bounds=None if b is None else np.asarray(b, float),
-                dead_zone=p['controller.dead_zone'])
-
-
 def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
                         text: str = '') -> ArmsScenario:
     """Typed scenario from a flat parameter dict (validated here; raises ScenarioError)."""
@@ -304,7 +265,7 @@ def build_arms_scenario(p: Dict[str, object], file: str = '<memory>',
         gamma_rho=p['controller.gamma_rho'], gamma_k=p['controller.gamma_k'],
         theta0_scale=p['controller.theta0_scale'], max_failures=int(max_f),
         prune_threshold=p['controller.prune_threshold'],
-        prune_samples=p['controller.prune_samples'], **modification_params(p, file),
+        prune_samples=p['controller.prune_samples'], **modification_params(p, ARMS_SCHEMA, file),
         recovery_threshold=p['report.recovery_threshold'],
         baselines=list(p['report.baselines'] or []), text=text)
 

@@ -58,6 +58,7 @@ import numpy as np
 import scipy.linalg
 
 from ...core.jit import njit
+from ...core.modifications import resolve_modification
 
 ROBUST_NONE, ROBUST_ABS, ROBUST_SIGNED = 0, 1, 2
 ROBUST_NAMES = {'none': ROBUST_NONE, 'abs': ROBUST_ABS, 'signed': ROBUST_SIGNED}
@@ -68,11 +69,6 @@ CtrlBundle = namedtuple('CtrlBundle', 'zv zy phi gam theta offs integ sign_d gam
                                       'robust boundary adapt_until use_y x2_e groups w vo '
                                       'subs el yl mod mod_rate dead_zone bounds')
 
-#: robust modifications of the adaptive law (``controller.modification``, docs/kamali2017.md,
-#: "Robust modifications"): 0 is the law of eq. (43) unmodified
-MOD_NONE, MOD_SIGMA, MOD_E_MOD, MOD_PROJECTION, MOD_DEAD_ZONE = 0, 1, 2, 3, 4
-MOD_NAMES = {'none': MOD_NONE, 'sigma': MOD_SIGMA, 'e_mod': MOD_E_MOD,
-             'projection': MOD_PROJECTION, 'dead_zone': MOD_DEAD_ZONE}
 
 
 @njit
@@ -508,34 +504,13 @@ class KamaliController:
     def _set_modification(self, modification, sigma, e_mod_nu, projection_bounds,
                           dead_zone) -> None:
         """Check and store the robust modification (docs/kamali2017.md, "Robust modifications")."""
-        if modification not in MOD_NAMES:
-            raise ValueError(f'controller.modification: expected one of '
-                             f'{", ".join(MOD_NAMES)}, found {modification!r}')
-        self.modification = modification
-        self.mod = MOD_NAMES[modification]
-        self.mod_rate = 0.0
-        self.dead_zone = 0.0
-        self.bounds = np.zeros(self.M + 1)
-        need = {'sigma': ('controller.sigma', sigma), 'e_mod': ('controller.e_mod_nu', e_mod_nu),
-                'dead_zone': ('controller.dead_zone', dead_zone)}
-        if modification in need:
-            key, val = need[modification]
-            if val is None or not float(val) > 0.0 or not math.isfinite(float(val)):
-                raise ValueError(f'{key}: expected a float > 0 with controller.modification = '
-                                 f'{modification}, found {val!r}')
-            if modification == 'dead_zone':
-                self.dead_zone = float(val)
-            else:
-                self.mod_rate = float(val)
-        elif modification == 'projection':
-            b = None if projection_bounds is None else np.asarray(projection_bounds, float)
-            if b is None or b.shape != (self.M + 1,) or not np.all(b > 0.0) \
-                    or not np.all(np.isfinite(b)):
-                raise ValueError(f'controller.projection_bounds: expected {self.M + 1} floats '
-                                 f'> 0 (one per estimate group: {", ".join(self.estimate_names)})'
-                                 f' with controller.modification = projection, found '
-                                 f'{projection_bounds!r}')
-            self.bounds[:] = b
+        m = resolve_modification(modification, sigma, e_mod_nu, projection_bounds, dead_zone,
+                                 self.estimate_names)
+        self.modification = m.name
+        self.mod = m.code
+        self.mod_rate = m.rate
+        self.dead_zone = m.e0
+        self.bounds = m.bounds
 
     @property
     def estimate_names(self) -> List[str]:

@@ -14,6 +14,7 @@ from ...core.actuators import FailureSpec
 from ...core.expr import Signal, VectorSignal
 from ...params import Field, validate
 from ...scenario import (FAILURE_SCHEMA, ScenarioError, SensorFaults, common_schema,
+                         modification_params, modification_schema,
                          parse_actuators, parse_failures, parse_sensor_faults, parse_signal,
                          parse_variants,
                          scenario_dt_ns)
@@ -89,32 +90,10 @@ KAMALI_SCHEMA: Dict[str, Field] = {
                                      'period (the plant holds it), then the filters H_M(s), '
                                      'the regressor and the estimates advance in S steps of '
                                      'dt/S with e, y, r held (1 = one step per period)'),
-    'controller.modification': Field('str', required=False, default='none',
-                                     choices=['none', 'sigma', 'e_mod', 'projection',
-                                              'dead_zone'],
-                                     doc='robust modification of the adaptive law (43) and of '
-                                         "the integral term: none (the paper's law), sigma, "
-                                         'e_mod, projection or dead_zone (docs/kamali2017.md, '
-                                         '"Robust modifications")'),
-    'controller.sigma': Field('float', required=False, default=None, min=0.0,
-                              min_exclusive=True,
-                              doc='sigma-modification: leak - sigma Gamma_i theta_i '
-                                  '(integral: - sigma integral); needed by modification sigma'),
-    'controller.e_mod_nu': Field('float', required=False, default=None, min=0.0,
-                                 min_exclusive=True,
-                                 doc='e-modification: leak - nu |e| Gamma_i theta_i (integral: '
-                                     '- nu |e| integral); needed by modification e_mod'),
-    'controller.projection_bounds': Field('float[]', required=False, default=None, min=0.0,
-                                          min_exclusive=True,
-                                          size=lambda p: p['plant.num_outputs'] + 1,
-                                          doc='projection: radius M_g of the ball |.| <= M_g '
-                                              'of each estimate group theta_1 .. theta_M, '
-                                              'then the integral vector; needed by '
-                                              'modification projection'),
-    'controller.dead_zone': Field('float', required=False, default=None, min=0.0,
-                                  min_exclusive=True,
-                                  doc='dead zone e0: no adaptation while |e| <= e0; needed by '
-                                      'modification dead_zone'),
+    **modification_schema(
+        'the adaptive law (43) and of the integral term (integral: the same leak, clip or '
+        'freeze)', 'Gamma_i theta_i', '|e|', 'theta_1 .. theta_M, then the integral vector',
+        lambda p: p['plant.num_outputs'] + 1, 'docs/kamali2017.md'),
     'controller.freeze_time': Field('float', required=False, default=50.0, min=0.0,
                                     doc='frozen baseline: adaptation stops at this time'),
     'report.recovery_threshold': Field('float', required=False, default=1e-2, min=0.0,
@@ -213,25 +192,6 @@ class KamaliScenario(SensorFaults):
         return build_scenario(p, self.file, self.text)
 
 
-#: the parameter each robust modification needs (docs/kamali2017.md, "Robust modifications")
-MODIFICATION_KEYS = {'sigma': 'controller.sigma', 'e_mod': 'controller.e_mod_nu',
-                     'projection': 'controller.projection_bounds',
-                     'dead_zone': 'controller.dead_zone'}
-
-
-def modification_params(p: Dict[str, object], file: str) -> Dict[str, object]:
-    """The modification's fields of the typed scenario; its parameter must be given."""
-    mod = p['controller.modification']
-    key = MODIFICATION_KEYS.get(mod)
-    if key is not None and p[key] is None:
-        raise ScenarioError(f'{file}: {key}: expected a value with controller.modification = '
-                            f'{mod} ({KAMALI_SCHEMA[key].doc}), found none')
-    b = p['controller.projection_bounds']
-    return dict(modification=mod, sigma=p['controller.sigma'], e_mod_nu=p['controller.e_mod_nu'],
-                projection_bounds=None if b is None else np.asarray(b, float),
-                dead_zone=p['controller.dead_zone'])
-
-
 def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '') -> KamaliScenario:
     """Typed scenario from a validated flat parameter dict (raises ScenarioError)."""
     p = validate(dict(p), KAMALI_SCHEMA, file)
@@ -278,6 +238,6 @@ def build_scenario(p: Dict[str, object], file: str = '<memory>', text: str = '')
         sign_d=np.asarray(p['controller.sign_d'], float), robust=p['controller.robust'],
         robust_boundary=p['controller.robust_boundary'],
         theta0=p['controller.theta0'], freeze_time=p['controller.freeze_time'],
-        substeps=p['controller.substeps'], **modification_params(p, file),
+        substeps=p['controller.substeps'], **modification_params(p, KAMALI_SCHEMA, file),
         recovery_threshold=p['report.recovery_threshold'],
         baselines=list(p['report.baselines'] or []), text=text)
