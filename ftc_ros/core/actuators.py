@@ -78,6 +78,7 @@ from .codes import (ACTUATOR_MODES, FAILED_MODES, HEALTHY, INTERMITTENT, LAG,  #
                     LOSS_OF_EFFECTIVENESS, MODE_ALIASES, MODE_NAMES, RATE_LIMIT, SOURCE_EXPIRED,
                     SOURCE_NAMES, SOURCE_SCHEDULE, SOURCE_SERVICE, SOURCE_WATCHDOG, STUCK,
                     LOCK_IN_PLACE, FLOAT, HARD_OVER, mode_from_name)
+from .faults import mode_name
 from .jit import njit
 from .rng import SALT_INTERMITTENT, intermittent_on, stream_id
 from .timebase import first_step_at_or_after
@@ -232,8 +233,6 @@ class FailureSpec:
     seed: int = 0
 
 
-def _mode_name(m: int) -> str:
-    return MODE_NAMES[m] if 0 <= m < len(MODE_NAMES) else f'code {m}'
 
 
 #: per-event arrays: name -> (dtype, value of an unused slot)
@@ -310,7 +309,7 @@ class ActuatorLayer:
         if mode not in ACTUATOR_MODES:
             allowed = ', '.join(MODE_NAMES[m] for m in ACTUATOR_MODES)
             raise ValueError(f'actuator mode: expected one of {allowed}, found '
-                             f'{_mode_name(mode)!r}')
+                             f'{mode_name(mode)!r}')
         if not 0 <= int(spec.actuator) < self.N:
             raise ValueError(f'actuator index: expected 0 .. {self.N - 1}, found '
                              f'{spec.actuator!r}')
@@ -320,7 +319,7 @@ class ActuatorLayer:
             if base not in INNER_MODES:
                 allowed = ', '.join(MODE_NAMES[m] for m in INNER_MODES)
                 raise ValueError(f'intermittent inner mode: expected one of {allowed}, found '
-                                 f'{_mode_name(base)!r}')
+                                 f'{mode_name(base)!r}')
             if not 0.0 < float(spec.duty) <= 1.0:
                 raise ValueError(f'duty: expected a value in (0, 1], found {spec.duty!r}')
             if not 0.0 <= float(spec.period) < math.inf:

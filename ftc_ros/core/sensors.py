@@ -77,6 +77,7 @@ import numpy as np
 
 from .codes import (BIAS, DELAYED, DRIFT, DROPOUT, GARBAGE, HEALTHY, INTERMITTENT, MODE_NAMES,
                     NOISE, SCALE, SENSOR_MODES, SLOW, SOURCE_SCHEDULE, STUCK)
+from .faults import mode_name
 from .jit import njit
 from .rng import (SALT_GARBAGE, SALT_INTERMITTENT, SALT_NOISE, intermittent_on, normal_k,
                   stream_id, uniform_k)
@@ -251,8 +252,6 @@ class SensorSpec:
     seed: int = 0
 
 
-def _mode_name(m: int) -> str:
-    return MODE_NAMES[m] if 0 <= m < len(MODE_NAMES) else str(m)
 
 
 class SensorLayer:
@@ -343,7 +342,7 @@ class SensorLayer:
         if mode not in SENSOR_MODES:
             allowed = ', '.join(MODE_NAMES[m] for m in SENSOR_MODES)
             raise ValueError(f'sensor mode: expected one of {allowed}, found '
-                             f'{_mode_name(mode)!r}')
+                             f'{mode_name(mode)!r}')
         base = mode
         if mode == INTERMITTENT:
             base = int(spec.inner)
@@ -351,7 +350,7 @@ class SensorLayer:
                 allowed = ', '.join(MODE_NAMES[m] for m in SENSOR_MODES
                                     if m not in (HEALTHY, INTERMITTENT))
                 raise ValueError(f'intermittent inner mode: expected one of {allowed}, found '
-                                 f'{_mode_name(base)!r}')
+                                 f'{mode_name(base)!r}')
             if not 0.0 < float(spec.duty) <= 1.0:
                 raise ValueError(f'duty: expected a value in (0, 1], found {spec.duty!r}')
             if not float(spec.period) >= 0.0:
