@@ -20,17 +20,27 @@ from .signals import BLOCK
 
 
 @njit
-def log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u):
-    """Log one step of a block loop after actuator_step (every offline engine).
+def log_fired(k, nf, fired, fired_log, nfl):
+    """A layer's nf events fired at step k to fired_log as (k, code) rows while room is left.
 
-    Its nf fired events go to fired_log as (k, code) rows while room is left; v and
-    u go to row s of log_v and log_u. Returns the new row count of fired_log.
+    Returns the new row count of fired_log (the actuator and the sensor layer's logs).
     """
     for q in range(min(nf, fired.shape[0])):
         if nfl < fired_log.shape[0]:
             fired_log[nfl, 0] = k
             fired_log[nfl, 1] = fired[q]
             nfl += 1
+    return nfl
+
+
+@njit
+def log_actuation(k, s, nf, fired, fired_log, nfl, v, u, log_v, log_u):
+    """Log one step of a block loop after actuator_step (every offline engine).
+
+    Its nf fired events go to fired_log (:func:`log_fired`); v and u go to row s of
+    log_v and log_u. Returns the new row count of fired_log.
+    """
+    nfl = log_fired(k, nf, fired, fired_log, nfl)
     for j in range(v.shape[0]):
         log_v[s, j] = v[j]
         log_u[s, j] = u[j]

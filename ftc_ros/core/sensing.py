@@ -16,6 +16,7 @@ from typing import List
 
 import numpy as np
 
+from .blocks import log_fired
 from .codes import MODE_NAMES, SOURCE_EXPIRED, SOURCE_NAMES
 from .jit import njit
 from .result import FailureRecord
@@ -34,13 +35,7 @@ def sense_step(k, s, dt_ns, z, zm, valid, sb, n_ev, sl, log_m, log_valid):
     and log_valid[s] what the sensor layer sent.
     """
     nf = sensor_step(k, dt_ns, z, zm, valid, sb, n_ev)
-    nfl = sl.nfl[0]
-    for q in range(min(nf, sb.fired.shape[0])):
-        if nfl < sl.fired_log.shape[0]:
-            sl.fired_log[nfl, 0] = k
-            sl.fired_log[nfl, 1] = sb.fired[q]
-            nfl += 1
-    sl.nfl[0] = nfl
+    sl.nfl[0] = log_fired(k, nf, sb.fired, sl.fired_log, sl.nfl[0])
     for i in range(zm.shape[0]):
         log_m[s, i] = zm[i]
         log_valid[s, i] = valid[i]

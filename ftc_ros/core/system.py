@@ -78,14 +78,26 @@ class StateArrays:
 
 
 class IdentitySensors:
-    """The sensor layer between plant and controller: measured = true (no sensor faults yet)."""
+    """The sensor layer of a system without one: measured = true, no faults, no field sensed.
+
+    It has the attributes the nodes read of :class:`ftc_ros.core.sensors.SensorLayer`
+    (no names, no events, nothing invalid), so they need no special case for it.
+    """
 
     inputs = ('x', 'y', 'y_dot')
     outputs = ('x', 'y', 'y_dot')
+    sensed = ''
+    names: Tuple[str, ...] = ()
+    n_ev = 0
+    valid: Tuple[bool, ...] = ()
 
     def step(self, x, y, y_dot):
         """Measured (x, y, y_dot) from the true ones: unchanged."""
         return x, y, y_dot
+
+    def fired_events(self) -> List[int]:
+        """No events ever fire."""
+        return []
 
     def get_state(self) -> Dict[str, object]:
         """Stateless."""

@@ -88,7 +88,7 @@ class AdaptiveController(Node):
                                 r2c.joint_state_sub_qos())
         else:
             create_subscription(self, MeasuredState, 'sensors/measured', self._state, qos)
-        sensed = getattr(system.sensors(self.scn), 'sensed', '')
+        sensed = system.sensors(self.scn).sensed
         self.sensed = sensed
         self.hold = SensorHold(size[sensed]) if sensed else None
         create_subscription(self, ReferenceState, 'reference/state', self._reference,

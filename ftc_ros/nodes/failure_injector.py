@@ -82,8 +82,8 @@ class FailureInjector(Node):
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.sensor_pub = create_publisher(self, FailureEvent, 'sensors/requests', events_qos())
         sensors = system.sensors(self.scn)
-        self.sensor_names = list(getattr(sensors, 'names', []))
-        self.next_sensor_id = getattr(sensors, 'n_ev', 0) + 1   # the plant numbers them so
+        self.sensor_names = list(sensors.names)
+        self.next_sensor_id = sensors.n_ev + 1      # the plant numbers them so
         self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
         self.t_start = wall()
@@ -270,20 +270,7 @@ class FailureInjector(Node):
             j = names.index(req.actuator)
         if req.mode >= len(MODE_NAMES):
             return self._refuse(resp, f'mode: expected one of {MODE_HELP}, found {req.mode}')
-        for field in ('value', 'start_time', 'duration'):
-            if not math.isfinite(getattr(req, field)):
-                return self._refuse(resp, f'{field}: expected a finite number, found '
-                                          f'{getattr(req, field)}')
-        if req.mode == LOSS_OF_EFFECTIVENESS and not 0.0 < req.value < 1.0:
-            return self._refuse(resp, f'value: expected a loss-of-effectiveness factor in '
-                                      f'(0, 1), found {req.value}')
-        if req.duration < 0.0:
-            return self._refuse(resp, f'duration: expected >= 0 (0 = permanent), found '
-                                      f'{req.duration}')
-        if not req.now and req.start_time < 0.0:
-            return self._refuse(resp, f'start_time: expected >= 0 s (or now: true), found '
-                                      f'{req.start_time}')
-        try:
+        try:        # every field's domain (finite values, loe factor, times, ...)
             self._check_fields(TARGET_ACTUATOR, req)
         except FaultError as exc:
             return self._refuse(resp, str(exc))

@@ -109,7 +109,7 @@ class PlantSim(Node):
         joints = check_graph_scenario(self.g, self.scn, f'<parameters of '
                                       f'{self.get_fully_qualified_name()}>')
         self.sensors = self.system.sensors(self.scn)
-        self.sensor_ids = {e: e + 1 for e in range(getattr(self.sensors, 'n_ev', 0))}
+        self.sensor_ids = {e: e + 1 for e in range(self.sensors.n_ev)}
         self._meas: Optional[MeasuredState] = None
         self.meas_pub = create_publisher(self, MeasuredState, 'sensors/measured', qos)
         self.pub = create_publisher(self, PlantState, 'plant/state', qos)
@@ -182,15 +182,11 @@ class PlantSim(Node):
         meas.x = float_array(xm)
         meas.y = float_array(ym)
         meas.y_dot = float_array(ydm)
-        sensed = getattr(self.sensors, 'sensed', '')
-        meas.sensed = sensed
-        valid = getattr(self.sensors, 'valid', None)
-        n = len(getattr(meas, sensed)) if sensed else 0
-        meas.valid = [bool(b) for b in valid] if valid is not None else [True] * n
+        meas.sensed = self.sensors.sensed
+        meas.valid = [bool(b) for b in self.sensors.valid]
         meas.status = self.status
         self._meas = meas
-        fired = self.sensors.fired_events() if hasattr(self.sensors, 'fired_events') else []
-        for code in fired:
+        for code in self.sensors.fired_events():
             self._sensor_event(code, k)
         return meas
 
