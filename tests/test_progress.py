@@ -54,8 +54,25 @@ def test_off_and_forced_lines(monkeypatch):
                                stream=tty) as bar:
             assert bar.bar is None
             bar.update(10)
-    assert os.read(master, 4096).decode().strip().startswith('figures: 10/10 figures')
+    assert _read_all(master).decode().strip().startswith('figures: 10/10 figures')
     os.close(master)
+
+
+def _read_all(master: int) -> bytes:
+    """Everything written to a pseudo-terminal whose slave end is closed.
+
+    One ``os.read`` returns what the line discipline has passed on so far, which may be
+    the first write only; reading until EIO (the slave is closed and drained) gets all.
+    """
+    out = b''
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:
+            return out
+        if not data:
+            return out
+        out += data
 
 
 def test_a_terminal_gets_a_bar(monkeypatch):
@@ -68,7 +85,7 @@ def test_a_terminal_gets_a_bar(monkeypatch):
             bar.update(500)
             bar.bar.refresh()
             bar.update(1000)
-    text = os.read(master, 65536).decode(errors='replace')
+    text = _read_all(master).decode(errors='replace')
     os.close(master)
     assert 'offline' in text and '\r' in text
     assert '1000/1000' in text and 't = 1.0 s' in text

@@ -509,22 +509,45 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
                     node.drain(executor)
                 except (KeyboardInterrupt, ExternalShutdownException):
                     pass
-    finally:
-        for node in nodes:
-            try:
-                if hasattr(node, 'on_shutdown'):
-                    node.on_shutdown()
-                flush_publishers(node)
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 - shutting down anyway
-                pass
-        intra.end()
+    except Exception:
         if rclpy.ok():
-            try:
-                rclpy.shutdown()
-            except Exception:  # noqa: BLE001
-                pass
+            raise
+        # SIGINT: rclpy's C handler shut the context down in the middle of a callback, so
+        # a publish raised RCLError before Python's KeyboardInterrupt was delivered (that
+        # one arrives during the clean-up below and is absorbed there)
+        code = 0
+    finally:
+        _clean_up(nodes)
     return code
+
+
+def _clean_up(nodes: Sequence[Node]) -> None:
+    """Shut each node down, end the in-process bus and the context.
+
+    A KeyboardInterrupt here is the tail of the signal that ended the run (delivered to
+    Python after rclpy's own handler had already acted): it must not skip the rest, nor
+    escape after it. A SIGINT still pending is dropped (Python skips the handler of a
+    signal that is ignored by the time it runs); SIGTERM and SIGKILL still end a clean-up
+    that hangs.
+    """
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: no handlers to change
+        pass
+    for node in nodes:
+        try:
+            if hasattr(node, 'on_shutdown'):
+                node.on_shutdown()
+            flush_publishers(node)
+            node.destroy_node()
+        except (Exception, KeyboardInterrupt):  # noqa: BLE001 - shutting down anyway
+            pass
+    intra.end()
+    if rclpy.ok():
+        try:
+            rclpy.shutdown()
+        except (Exception, KeyboardInterrupt):  # noqa: BLE001
+            pass
 
 
 def wall() -> float:
