@@ -14,6 +14,9 @@
     ftc-ros bag repair BAG
     ftc-ros bag check-controller BAG [--set KEY=VALUE ...] [--scenario FILE] [--controller KIND]
                                      [--atol A] [--rtol R] [--json FILE]
+    ftc-ros campaign run SPEC.yaml --out DIR [--workers N] [--scheduler tcp://HOST:PORT]
+                                   [--resume] [--force] [--bags worst:K] [--worst-by METRIC]
+    ftc-ros campaign report DIR [--out DIR] [--csv] [--parquet] [--top K]
     ftc-ros systems                 the registered systems
     ftc-ros demo [--out DIR]        the README's main job
 
@@ -385,10 +388,42 @@ def build_parser() -> argparse.ArgumentParser:
     sy = sub.add_parser('systems', help='list the registered systems (built-in and plug-ins)')
     sy.set_defaults(func=cmd_systems)
 
+    cp = sub.add_parser('campaign', help='failure campaigns: many scenarios, one database')
+    csub = cp.add_subparsers(dest='campaign_command', required=True)
+    cr = csub.add_parser('run', help='run every case of a campaign spec (docs/campaigns.md)')
+    cr.add_argument('spec', help='the campaign spec (YAML)')
+    cr.add_argument('--out', required=True, help='the campaign directory (campaign.sqlite)')
+    cr.add_argument('--workers', type=int, help='local worker processes (default: every CPU '
+                    'this process may use)')
+    cr.add_argument('--scheduler', metavar='tcp://HOST:PORT',
+                    help='run on this Dask distributed scheduler instead')
+    cr.add_argument('--resume', action='store_true', help='run only the cases without a row')
+    cr.add_argument('--force', action='store_true',
+                    help="run the cases the checker refuses (recorded as 'forced')")
+    cr.add_argument('--bags', metavar='worst:K', help='bag + report of the K worst cases')
+    cr.add_argument('--worst-by', default='peak_error', metavar='METRIC',
+                    help='rank the worst cases by this column (after the diverged ones)')
+    cr.set_defaults(func=_campaign_cmd('main_run'))
+    cq = csub.add_parser('report', help="a campaign's figures, worst cases and summary")
+    cq.add_argument('dir', help='the campaign directory')
+    cq.add_argument('--out', help='where (default DIR/report)')
+    cq.add_argument('--csv', action='store_true', help='also cases.csv')
+    cq.add_argument('--parquet', action='store_true', help='also cases.parquet (pyarrow)')
+    cq.add_argument('--worst-by', default='peak_error', metavar='METRIC')
+    cq.add_argument('--top', type=int, default=10, help='worst cases listed')
+    cq.set_defaults(func=_campaign_cmd('main_report'))
+
     d = sub.add_parser('demo', help="the README's main job")
     d.add_argument('--out')
     d.set_defaults(func=cmd_demo)
     return p
+
+
+def _campaign_cmd(name: str):
+    def run(args) -> int:
+        from .campaign import run as campaign_run
+        return getattr(campaign_run, name)(args)
+    return run
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -44,6 +44,8 @@ class Progress:
         how = os.environ.get('FTC_ROS_PROGRESS', '')
         self.enabled = how != '0' and bool(enabled)
         self.bar = None
+        #: extra text after the counts (e.g. a campaign's cases by status)
+        self.postfix = ''
         if self.enabled and how != 'line' and getattr(self.stream, 'isatty', lambda: False)():
             try:
                 from tqdm import tqdm
@@ -68,7 +70,9 @@ class Progress:
             if self.unit == 'B':
                 return (f'{self.desc}: {self.step / 2**20:.1f} of {self.total / 2**20:.1f} MiB, '
                         f'{r / 2**20:.1f} MiB/s, {tail}')
-            return f'{self.desc}: {self.step}/{self.total} {self.unit}s, {tail}'
+            extra = f' ({self.postfix})' if self.postfix else ''
+            per = f', {r:.2f} {self.unit}s/s' if self.unit == 'case' else ''
+            return f'{self.desc}: {self.step}/{self.total} {self.unit}s{extra}{per}, {tail}'
         return (f'{self.desc}: step {self.step}/{self.total} (t = {self.step * self.dt:.1f} s '
                 f'of {self.total * self.dt:.1f} s), {r:.0f} steps/s, {tail}')
 
@@ -83,6 +87,8 @@ class Progress:
             self.step = step
             if self.dt is not None:
                 self.bar.set_postfix_str(f't = {step * self.dt:.1f} s', refresh=False)
+            elif self.postfix:
+                self.bar.set_postfix_str(self.postfix, refresh=False)
             return
         self.step = step
         now = time.monotonic()

@@ -231,6 +231,10 @@ class System:
         """Lengths of the signals between roles: x, y, y_dot, r, y_m, y_m_dot, y_m_ddot."""
         raise NotImplementedError
 
+    def matrix_shapes(self, params: Dict[str, object]) -> Dict[str, Tuple[int, int]]:
+        """(rows, cols) of row-major matrix keys, by key (a campaign's ``KEY[row,col]``)."""
+        return {}
+
     def signal_names(self, scn) -> Dict[str, List[str]]:
         """Names of the measured signals: x (states), y (outputs), v and u (actuators).
 

@@ -35,6 +35,12 @@ class KamaliSystem(System):
         from .scenario import build_scenario
         return build_scenario(params, file, text)
 
+    def matrix_shapes(self, params) -> Dict[str, tuple]:
+        """(rows, cols) of the row-major matrix keys, for ``plant.a[1,1]`` in a campaign."""
+        n, N, M = params['plant.n'], params['plant.num_inputs'], params['plant.num_outputs']
+        return {'plant.a': (n, n), 'plant.a_d': (n, n), 'plant.b': (n, N), 'plant.c': (M, n),
+                'plant.b_f': (n, params.get('plant.num_disturbances') or 0)}
+
     def plant(self, scn):
         """Delay plant role (eq. (1))."""
         from .roles import KamaliPlantRole
