@@ -169,7 +169,7 @@ def small_campaign(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('small')
     spec = _spec(tmp, SMALL)
     out = tmp / 'out'
-    r = _cli('campaign', 'run', spec, '--out', out, '--workers', '2')
+    r = _cli('campaign', 'run', spec, '--out', out, '--workers', '2', '--bags', 'worst:1')
     assert r.returncode == 0, r.stdout + r.stderr
     return spec, out, r
 
@@ -199,6 +199,39 @@ def test_a_small_campaign_records_every_case_with_its_status(small_campaign):
     con.close()
     assert json.loads(meta['n_cases']) == 6 and json.loads(meta['system']) == 'kamali'
     assert 'refused 2' in r.stderr + r.stdout
+
+
+def test_the_worst_case_gets_a_bag_and_a_report(small_campaign):
+    """--bags worst:1: the first diverged case, rerun with a bag (rosbags reads it)."""
+    _, out, _ = small_campaign
+    rows = _rows(out)
+    dirs = sorted((out / 'worst').iterdir())
+    assert len(dirs) == 1
+    row = rows[dirs[0].name]
+    assert row['status'] == 'diverged'
+    m = json.loads((dirs[0] / 'report' / 'metrics.json').read_text())
+    assert m['status'] == 'diverged' and m['max_error'] == json.loads(row['metrics'])['max_error']
+    from rosbags.highlevel import AnyReader
+    with AnyReader([dirs[0] / 'bag']) as reader:
+        assert '/plant/state' in {c.topic for c in reader.connections}
+        assert reader.message_count > 0
+
+
+def test_force_runs_a_refused_case_and_records_it_forced(tmp_path):
+    """`force: true`: the A1 case runs, with check_result 'forced' and the checker's text."""
+    spec = _spec(tmp_path, f"""\
+campaign: {{base: {KAMALI}}}
+set: {{scenario.duration: 3.0, failures.times: [1.0, 2.0], failures.actuators: [u11, u21]}}
+force: true
+axes:
+  - {{key: 'failures.actuators[1]', values: [u12]}}
+""")
+    out = tmp_path / 'out'
+    r = _cli('campaign', 'run', spec, '--out', out, '--workers', '1')
+    assert r.returncode == 0, r.stderr
+    row = _rows(out)['c00000']
+    assert row['check_result'] == 'forced' and 'A1' in row['check_message']
+    assert row['status'] in ('ok', 'diverged') and row['metrics'] is not None
 
 
 @pytest.mark.parametrize('which', [('u21', 1000.0), ('u22', 0.6)])

@@ -25,7 +25,7 @@ import time
 from typing import Any, Callable, Deque, Dict, List, Optional
 
 from .spec import Case
-from .worker import Plan, crashed_row, run_case, warm
+from .worker import Plan, crashed_row, one_blas_thread, run_case, warm
 
 RETRIES = 2
 _PR_SET_PDEATHSIG = 1
@@ -50,6 +50,7 @@ def _worker_main(conn, plan: Plan, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # a terminal's ^C is the driver's
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _die_with_parent(parent)
+    one_blas_thread()
     try:
         while True:
             chunk = conn.recv()
@@ -94,6 +95,7 @@ class LocalPool:
         queue: Deque[Case] = collections.deque(cases)
         if not queue:
             return
+        one_blas_thread()
         warm(self.plan, queue[0])            # forked workers inherit the loaded kernels
         self.workers = [self._spawn() for _ in range(min(self.n, len(queue)))]
         try:

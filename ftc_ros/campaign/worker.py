@@ -186,13 +186,41 @@ def run_case(plan: Plan, case: Case) -> Dict[str, Any]:
     return row
 
 
+_BLAS_LIMIT = []
+
+
+def one_blas_thread() -> None:
+    """Limit this process's BLAS / OpenMP pools to one thread (threadpoolctl), once.
+
+    A worker runs one case at a time; OpenBLAS threads that spin after each small
+    matrix product would take the CPU the other workers need (measured: one worker
+    used 1.6 CPUs, and with 2 workers each case ran 30 % slower). numpy and scipy
+    each bundle an OpenBLAS; the compiled kernels call scipy's, so it is loaded first
+    (threadpoolctl limits the libraries loaded when it is called).
+    """
+    if _BLAS_LIMIT:
+        return
+    import scipy.linalg  # noqa: F401 - its own OpenBLAS (numba's np.dot) must be loaded to limit
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:   # pragma: no cover - threadpoolctl is in requirements.lock
+        _BLAS_LIMIT.append(None)
+        return
+    _BLAS_LIMIT.append(threadpool_limits(limits=1))
+
+
 def run_chunk(plan: Plan, cases: List[Case]) -> List[Dict[str, Any]]:
     """Rows of several cases, in order (the unit a Dask task carries)."""
+    one_blas_thread()
     return [run_case(plan, c) for c in cases]
 
 
 def warm(plan: Plan, case: Optional[Case] = None) -> None:
-    """Load the compiled kernels into this process (a few steps of a case's scenario)."""
+    """Load the compiled kernels and the metrics' imports into this process.
+
+    A few steps of a case's scenario and their metrics: workers forked after it start
+    with all of it loaded.
+    """
     from ..systems import system_named
     system = system_named(plan.system, 'scenario.system')
     params = dict(plan.base_params)
@@ -200,10 +228,12 @@ def warm(plan: Plan, case: Optional[Case] = None) -> None:
         params.update(case.sets)
     try:
         scn = system.build_scenario(params, plan.base_file, plan.base_text)
-        system.run_offline(scn, duration=20 * float(scn.dt))
+        res = system.run_offline(scn, duration=20 * float(scn.dt))
+        from ..report import compute_metrics     # (imports matplotlib: ~0.4 s)
+        compute_metrics(res, {'recovery': scn.recovery_threshold})
     except Exception:  # noqa: BLE001 - warming is an optimisation; the case reports errors
         pass
 
 
 __all__ = ['Plan', 'STATUSES', 'check_cached', 'crashed_row', 'empty_row', 'metrics_columns',
-           'plan_of', 'run_case', 'run_chunk', 'warm', 'worker_name']
+           'one_blas_thread', 'plan_of', 'run_case', 'run_chunk', 'warm', 'worker_name']
