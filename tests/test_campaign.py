@@ -153,6 +153,15 @@ axes:
     assert {x.values['failures.actuators[0]'] for x in a} == {'u11', 'u12'}
 
 
+def test_the_spec_example_in_the_docs_loads(tmp_path):
+    """docs/campaigns.md's example spec is a valid spec with the count it states."""
+    text = (ROOT / 'docs' / 'campaigns.md').read_text()
+    yaml_text = text.split('```yaml\n', 1)[1].split('```', 1)[0]
+    spec = load_spec(_spec(tmp_path, yaml_text.replace('../kamali2017.yaml', str(KAMALI))))
+    n = len(spec.cases())
+    assert f'has 2 x 5 x 3 x 3 x 2 = {n} cases' in text and n == 180
+
+
 def test_the_shipped_campaigns_load():
     """Both shipped specs load; the Kamali sweep has at least 200 cases of 200 s."""
     k = load_spec(ROOT / 'config' / 'campaigns' / 'kamali_stuck_sweep.yaml')

@@ -1,18 +1,24 @@
 """A failure campaign's spec: a YAML file read, checked and expanded into cases.
 
     campaign:
-      name: kamali_stuck_sweep
-      base: ../kamali2017.yaml          # the scenario every case starts from
+      name: stuck_sweep
+      base: ../my_scenario.yaml         # the scenario every case starts from
     set:                                 # fixed overrides for every case (--set keys)
       scenario.duration: 60.0
     sampling: {method: grid}             # grid | random | sobol | lhs (+ samples, seed)
     force: false                         # run the cases the checker refuses ('forced')
     axes:
-      - {key: failures.actuators[0], values: [u11, u12, u21, u22]}
-      - {key: failures.values[0], range: [-2.0, 2.0], num: 5}
-      - {key: plant.a[1,1], scale: true, range: [0.8, 1.2], num: 3}
+      - key: failures.actuators[0]
+        values: [a1, a2, a3]
+      - key: failures.values[0]
+        range: [-2.0, 2.0]
+        num: 5
+      - key: plant.a[1,1]                # a matrix entry, scaled by each value
+        scale: true
+        range: [0.8, 1.2]
+        num: 3
     zip:                                 # axes varied together (one dimension)
-      - [failures.times[0], failures.times[1]]
+      - ['failures.times[0]', 'failures.times[1]']   # (quoted: brackets in a flow list)
 
 Every error is a :class:`~ftc_ros.params.ParamsError` naming the spec file and the key
 (``axes[2].range``, ``sampling.seed``), and nothing is written before the spec is whole.
