@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from ..report import _as_float, _jsonable
+
 #: Name of the campaign database inside the campaign folder.
 DB_NAME = 'campaign.sqlite'
 #: Case statuses, in the order the summary lists them.
@@ -218,28 +220,7 @@ def _axes(meta: Mapping[str, Any], columns: Sequence[str], types: Mapping[str, s
 
 def _num(x) -> float | None:
     """A finite float, or None (NULL, NaN, inf, text)."""
-    if x is None or isinstance(x, (str, bytes)):
-        return None
-    try:
-        f = float(x)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
-
-
-def _jsonable(obj):
-    """JSON-safe copy: non-finite floats become None."""
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    return obj
+    return None if isinstance(x, (str, bytes)) else _as_float(x)
 
 
 def _fmt(x, sig: int = 3) -> str:
