@@ -16,7 +16,7 @@
                                      [--atol A] [--rtol R] [--json FILE]
     ftc-ros campaign run SPEC.yaml --out DIR [--workers N] [--scheduler tcp://HOST:PORT]
                                    [--resume] [--force] [--bags worst:K] [--worst-by METRIC]
-    ftc-ros campaign report DIR [--out DIR] [--csv] [--parquet] [--top K]
+    ftc-ros campaign report DIR [--out DIR] [--csv] [--parquet] [--top K] [--pair X Y ...]
     ftc-ros systems                 the registered systems
     ftc-ros demo [--out DIR]        the README's main job
 
@@ -411,6 +411,9 @@ def build_parser() -> argparse.ArgumentParser:
     cq.add_argument('--parquet', action='store_true', help='also cases.parquet (pyarrow)')
     cq.add_argument('--worst-by', default='peak_error', metavar='METRIC')
     cq.add_argument('--top', type=int, default=10, help='worst cases listed')
+    cq.add_argument('--pair', nargs=2, action='append', metavar=('X', 'Y'),
+                    help='heat maps of these two axes (repeatable; default: every pair, '
+                         'at most 6)')
     cq.set_defaults(func=_campaign_cmd('main_report'))
 
     d = sub.add_parser('demo', help="the README's main job")

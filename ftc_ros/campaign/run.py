@@ -206,7 +206,7 @@ def main_report(args) -> int:
     from .report import CampaignReportError, write_campaign_report
     try:
         res = write_campaign_report(args.dir, args.out, csv=args.csv, parquet=args.parquet,
-                                    worst_by=args.worst_by, top=args.top)
+                                    worst_by=args.worst_by, top=args.top, pairs=args.pair)
     except (CampaignReportError, RuntimeError) as exc:
         print(f'ftc-ros campaign report: {exc}', file=sys.stderr)
         return 2
