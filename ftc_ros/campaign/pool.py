@@ -107,8 +107,10 @@ class LocalPool:
                 for w in list(self.workers):
                     if w['conn'] in ready or w['proc'].sentinel in ready:
                         self._service(w, queue)
-        finally:
-            self.close()
+        except BaseException:
+            self.close(wait=False)          # interrupted: the cases in flight are lost
+            raise
+        self.close()
 
     def _feed(self, w: Dict[str, Any], queue: Deque[Case]) -> None:
         if not queue:
@@ -165,11 +167,14 @@ class LocalPool:
             self.workers.append(nw)
             self._feed(nw, queue)
 
-    def close(self) -> None:
-        """Stop the workers (a clean stop; SIGKILL after 5 s)."""
+    def close(self, wait: bool = True) -> None:
+        """Stop the workers: a clean stop (SIGKILL after 5 s), or ``wait=False`` at once."""
         for w in self.workers:
             try:
-                w['conn'].send(None)
+                if wait:
+                    w['conn'].send(None)
+                else:
+                    w['proc'].kill()
             except (OSError, BrokenPipeError):
                 pass
         deadline = time.monotonic() + 5
