@@ -383,16 +383,21 @@ def test_the_same_campaign_through_a_dask_cluster_gives_the_same_table(small_cam
                                                                       tmp_path):
     """A real `dask scheduler` and two `dask worker` processes: the pool's rows.
 
-    Equal but for wall_s, worker and timings.
+    Equal but for wall_s, worker and timings. A case that kills its Dask worker ends
+    `crashed` (KilledWorker) and the others finish.
     """
     pytest.importorskip('distributed')
     spec, pool_out, _ = small_campaign
     sched_file = tmp_path / 'scheduler.json'
     bindir = Path(sys.executable).parent
     dask = str(bindir / 'dask')
-    # the workers need ftc_ros importable, as on any host of a cluster (here: this tree)
+    # the workers need ftc_ros importable, as on any host of a cluster (here: this tree);
+    # a case of the campaign 'crashy' kills its worker (the nanny starts a new one), and
+    # the scheduler gives a task no second try, so the chunk ends in KilledWorker at once
     env = {**os.environ, 'PYTHONPATH': os.pathsep.join(
-        [str(ROOT)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p])}
+        [str(ROOT)] + [p for p in os.environ.get('PYTHONPATH', '').split(os.pathsep) if p]),
+        'FTC_ROS_CAMPAIGN_EXIT': 'crashy/c00001',
+        'DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES': '0'}
     procs = []
     try:
         procs.append(subprocess.Popen([dask, 'scheduler', '--port', '0', '--host', '127.0.0.1',
@@ -416,6 +421,19 @@ def test_the_same_campaign_through_a_dask_cluster_gives_the_same_table(small_cam
         out = tmp_path / 'dask'
         r = _cli('campaign', 'run', spec, '--out', out, '--scheduler', address)
         assert r.returncode == 0, r.stdout + r.stderr
+        crashy = _spec(tmp_path, f"""\
+campaign: {{name: crashy, base: {KAMALI}}}
+set: {{scenario.duration: 1.0}}
+axes:
+  - {{key: 'failures.times[0]', values: [0.25, 0.5, 0.75]}}
+""", 'crashy.yaml')
+        r = _cli('campaign', 'run', crashy, '--out', tmp_path / 'crashy', '--scheduler',
+                 address)
+        assert r.returncode == 0, r.stdout + r.stderr
+        crashed = _rows(tmp_path / 'crashy')
+        assert crashed['c00001']['status'] == 'crashed', crashed['c00001']
+        assert 'KilledWorker' in crashed['c00001']['error']
+        assert crashed['c00000']['status'] == crashed['c00002']['status'] == 'ok'
     finally:
         for p in procs:
             try:

@@ -7,8 +7,9 @@ Two environment variables serve the tests:
 
 * ``FTC_ROS_CAMPAIGN_LOG=FILE``: every case a worker starts is appended to FILE
   (``case_id pid``), so a resumed campaign can be shown to recompute nothing.
-* ``FTC_ROS_CAMPAIGN_EXIT=c00003,c00007``: a worker starting one of these cases
-  ends its process with ``os._exit(70)`` (a crash the driver must survive).
+* ``FTC_ROS_CAMPAIGN_EXIT=c00003,small/c00007``: a worker starting one of these cases
+  (of any campaign, or of the campaign named before the slash) ends its process with
+  ``os._exit(70)`` (a crash the driver must survive).
 """
 from __future__ import annotations
 
@@ -37,13 +38,15 @@ class Plan:
     base_params: Dict[str, Any]
     system: str
     force: bool
+    name: str = ''
 
 
 def plan_of(spec) -> Plan:
     """The worker's part of a :class:`~ftc_ros.campaign.spec.CampaignSpec`."""
     from pathlib import Path
     return Plan(base_file=spec.base_file, base_text=Path(spec.base_file).read_text('utf-8'),
-                base_params=dict(spec.base_params), system=spec.system, force=spec.force)
+                base_params=dict(spec.base_params), system=spec.system, force=spec.force,
+                name=spec.name)
 
 
 #: check results of this process, by (parameters but the failures, reachable patterns)
@@ -80,7 +83,7 @@ def worker_name() -> str:
     return f'{socket.gethostname()}:{os.getpid()}'
 
 
-def _log_start(case_id: str) -> None:
+def _log_start(case_id: str, campaign: str = '') -> None:
     path = os.environ.get('FTC_ROS_CAMPAIGN_LOG')
     if path:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
@@ -89,7 +92,7 @@ def _log_start(case_id: str) -> None:
         finally:
             os.close(fd)
     crash = os.environ.get('FTC_ROS_CAMPAIGN_EXIT')
-    if crash and case_id in crash.split(','):
+    if crash and (case_id in crash.split(',') or f'{campaign}/{case_id}' in crash.split(',')):
         os._exit(70)
 
 
@@ -140,7 +143,7 @@ def metrics_columns(m: Dict[str, Any]) -> Dict[str, Any]:
 
 def run_case(plan: Plan, case: Case) -> Dict[str, Any]:
     """Build, check, run and measure one case; never raises for the case's own faults."""
-    _log_start(case.case_id)
+    _log_start(case.case_id, plan.name)
     t0 = time.perf_counter()
     row = empty_row(case)
     tm = {}
