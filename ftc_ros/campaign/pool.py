@@ -25,7 +25,7 @@ import time
 from typing import Any, Callable, Deque, Dict, List, Optional
 
 from .spec import Case
-from .worker import Plan, crashed_row, one_blas_thread, run_case, warm
+from .worker import Plan, crashed_row, failed_row, one_blas_thread, run_case, warm
 
 RETRIES = 2
 _PR_SET_PDEATHSIG = 1
@@ -222,6 +222,11 @@ def run_dask(plan: Plan, cases: List[Case], on_row: Callable[[Dict[str, Any]], N
                 else:
                     on_row(crashed_row(chunk[0], RETRIES + 1, f'the Dask worker died '
                                        f'running it (KilledWorker: {exc})'))
+                continue
+            except Exception as exc:  # noqa: BLE001 - the task, not a case, failed
+                for case in chunk:
+                    on_row(failed_row(case, f'the Dask task failed: {type(exc).__name__}: '
+                                      f'{exc}'))
                 continue
             for row in rows:
                 on_row(row)

@@ -181,7 +181,11 @@ def write_worst_bags(spec: CampaignSpec, out: Path, k: int, worst_by: str,
 
 
 def main_run(args) -> int:
-    """The ``ftc-ros campaign run`` command (exit 0, 1 if a case did not end ok, 2 usage)."""
+    """The ``ftc-ros campaign run`` command.
+
+    Exit 0 once every case has a row, whatever its status; 2 for a bad spec or option;
+    130 when interrupted.
+    """
     try:
         summary = run_campaign(args.spec, args.out, workers=args.workers,
                                scheduler=args.scheduler, resume=args.resume,

@@ -115,6 +115,13 @@ def crashed_row(case: Case, attempts: int, message: str) -> Dict[str, Any]:
     return row
 
 
+def failed_row(case: Case, message: str) -> Dict[str, Any]:
+    """The row of a case whose task failed outside the case (e.g. a worker without ftc_ros)."""
+    row = empty_row(case)
+    row.update(status='error', error=message, worker='')
+    return row
+
+
 def metrics_columns(m: Dict[str, Any]) -> Dict[str, Any]:
     """The table's metric columns from a ``metrics.json`` dict."""
     fails = [f for f in m.get('failures') or [] if f.get('kind', 'failure') == 'failure']
@@ -238,5 +245,6 @@ def warm(plan: Plan, case: Optional[Case] = None) -> None:
         pass
 
 
-__all__ = ['Plan', 'STATUSES', 'check_cached', 'crashed_row', 'empty_row', 'metrics_columns',
+__all__ = ['Plan', 'STATUSES', 'check_cached', 'crashed_row', 'empty_row', 'failed_row',
+           'metrics_columns',
            'one_blas_thread', 'plan_of', 'run_case', 'run_chunk', 'warm', 'worker_name']
