@@ -516,7 +516,12 @@ def cmd_replay(args: Any) -> int:
         return _err('replay', exc)
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from .nodes.common import LOCALHOST_NOTE, localhost_default
+    set_localhost = localhost_default()     # unset: LOCALHOST, as every node (run_nodes)
     rclpy.init(args=sys.argv)
+    if set_localhost:
+        rclpy.logging.get_logger('ftc_ros').info(LOCALHOST_NOTE)
     node = rclpy.create_node('bag_player')
     code = EXIT_OK
     player = None

@@ -9,7 +9,11 @@ the run (duration reached, divergence, error) or a node to die, stops every
 process with SIGINT, and writes the report from the bag.
 
 Each run uses its own ROS_DOMAIN_ID (unless told one) and
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets it.
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the environment sets it (the
+nodes' own rule, :func:`ftc_ros.nodes.common.localhost_default`). In a discovery
+set-up that reaches beyond this host (:func:`ftc_ros.nodes.common.exposure`) the
+injector serves ``~/inject`` only with ``--set graph.allow_remote_inject=true``,
+so ``inject`` is refused before any node starts without it.
 
 The launcher itself watches the run on /diagnostics (the plant's step and
 status, a controller error), polled every POLL_S: a subscriber to plant/state
@@ -91,9 +95,10 @@ def pick_domain_id() -> int:
 
 def graph_env(domain_id: int) -> Dict[str, str]:
     """Environment of the node processes."""
+    from .nodes.common import localhost_default     # the nodes' own rule (run_nodes)
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain_id)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    localhost_default(env)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
 
@@ -335,7 +340,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from .nodes.common import latched_qos
+    from .nodes.common import latched_qos, localhost_default
     from .params import to_params_yaml
 
     out = Path(out)
@@ -368,9 +373,19 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                          mode)
     from .nodes.common import check_graph_scenario      # e.g. graph.interface for this system
     check_graph_scenario({**gp, 'graph.mode': mode}, scn, '--set')
+    if moved and not gp.get('graph.allow_remote_inject'):
+        # the injector would not serve ~/inject (failure_injector: exposure)
+        from .nodes.common import exposure
+        wider, why = exposure(graph_env(domain_id))
+        if wider:
+            raise GraphError(f'--inject-at needs the ~/inject service of the injector, which '
+                             f'it does not serve when discovery reaches beyond this host '
+                             f'({why}): add --set graph.allow_remote_inject=true, or keep '
+                             f'discovery on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, '
+                             f'no ROS_STATIC_PEERS, no Fast DDS profile)')
     graph = Graph(params_file, out, mode, domain_id, out / 'bag', extra, compose=compose,
                   graph_params=gp)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    localhost_default()
     ctx = rclpy.Context()
     rclpy.init(args=[], context=ctx, domain_id=domain_id)
     node = rclpy.create_node('ftc_run', context=ctx)

@@ -13,7 +13,8 @@ from .core.actuators import MODE_NAMES, mode_from_name
 
 
 def _call(srv_type, name: str, request, timeout: float):
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    from .nodes.common import localhost_default
+    localhost_default()         # unset or empty: LOCALHOST, as the nodes do
     import rclpy
     rclpy.init(args=[])
     node = rclpy.create_node('ftc_ros_cli')

@@ -10,10 +10,11 @@ from __future__ import annotations
 import array
 import inspect
 import math
+import os
 import signal
 import sys
 import time
-from typing import Callable, Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Mapping, MutableMapping, Optional, Sequence, Tuple
 
 import numpy as np
 import rclpy
@@ -65,6 +66,13 @@ GRAPH_SCHEMA: Dict[str, Field] = {
                                     '(zero: plant_sim, a simulator started with the run) or from '
                                     'another clock (reference: a robot; the first one is placed '
                                     "at the reference model's step)"),
+    'graph.allow_remote_inject': Field('bool', required=False, default=False,
+                                       doc='injector: serve ~/inject and ~/clear even when '
+                                           'discovery reaches beyond this host (exposure(): '
+                                           'ROS_AUTOMATIC_DISCOVERY_RANGE SUBNET or '
+                                           'SYSTEM_DEFAULT, ROS_STATIC_PEERS, a Fast DDS '
+                                           'profile or discovery server); without it they are '
+                                           'served on LOCALHOST (or OFF) discovery only'),
     'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
                               min_exclusive=True, doc='realtime: command age that trips (s)'),
     'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],
@@ -79,6 +87,69 @@ _TYPES = {
     'float[]': Parameter.Type.DOUBLE_ARRAY, 'int[]': Parameter.Type.INTEGER_ARRAY,
     'bool[]': Parameter.Type.BOOL_ARRAY, 'str[]': Parameter.Type.STRING_ARRAY,
 }
+
+
+# -- exposure: who can reach the nodes (and the injector's services) ----------------------------
+
+#: ROS_AUTOMATIC_DISCOVERY_RANGE values that reach beyond this host (rcl, case-sensitive; an
+#: unset or empty variable is SUBNET too, any other value LOCALHOST, with a warning of rcl's)
+WIDER_RANGES = ('SUBNET', 'SYSTEM_DEFAULT')
+#: environment variables that hand Fast DDS a set-up of its own (an XML profile: locators,
+#: initial peers, transports; a discovery server): any non-empty value counts as wider, the
+#: file is not read. RMW_FASTRTPS_USE_QOS_FROM_XML alone is not: it only says whether the QoS
+#: of such a profile apply.
+PROFILE_VARIABLES = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                     'ROS_DISCOVERY_SERVER')
+#: the profile Fast DDS loads from the working directory when no variable names one (unless
+#: SKIP_DEFAULT_XML_FILE=1)
+DEFAULT_PROFILE_FILE = 'DEFAULT_FASTDDS_PROFILES.xml'
+#: what run_nodes logs when it set the range itself
+LOCALHOST_NOTE = ('ROS_AUTOMATIC_DISCOVERY_RANGE was unset: set to LOCALHOST (discovery on '
+                  'this host only; set the variable explicitly, e.g. SUBNET, to reach others)')
+
+
+def localhost_default(env: Optional[MutableMapping[str, str]] = None) -> bool:
+    """Set ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST in ``env`` (os.environ) if unset or empty.
+
+    rcl takes an unset (or empty) variable as SUBNET. True when it set the value.
+    """
+    env = os.environ if env is None else env
+    if env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', ''):
+        return False
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return True
+
+
+def exposure(env: Optional[Mapping[str, str]] = None,
+             cwd: Optional[str] = None) -> Tuple[bool, str]:
+    """Whether discovery, as ``env`` sets it up, reaches beyond this host: (wider, reason).
+
+    Wider: ROS_AUTOMATIC_DISCOVERY_RANGE unset, empty, SUBNET or SYSTEM_DEFAULT; a
+    non-empty ROS_STATIC_PEERS (unless the range is OFF: rcl ignores the peers then); a
+    non-empty variable of PROFILE_VARIABLES; DEFAULT_PROFILE_FILE in ``cwd`` (the working
+    directory) unless SKIP_DEFAULT_XML_FILE=1. ``reason`` names every cause ('; '
+    between them), or says why it is not wider.
+    """
+    env = os.environ if env is None else env
+    why = []
+    rng = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '')
+    if not rng:
+        why.append('ROS_AUTOMATIC_DISCOVERY_RANGE unset (rcl: SUBNET)')
+    elif rng in WIDER_RANGES:
+        why.append(f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng}')
+    peers = [p.strip() for p in env.get('ROS_STATIC_PEERS', '').split(';') if p.strip()]
+    if peers and rng != 'OFF':
+        why.append(f'ROS_STATIC_PEERS={";".join(peers)}')
+    for var in PROFILE_VARIABLES:
+        if env.get(var, '').strip():
+            why.append(f'{var}={env[var].strip()} (a Fast DDS set-up of its own)')
+    if env.get('SKIP_DEFAULT_XML_FILE', '') != '1':
+        path = os.path.join(os.getcwd() if cwd is None else cwd, DEFAULT_PROFILE_FILE)
+        if os.path.isfile(path):
+            why.append(f'{path} (the Fast DDS profile of the working directory)')
+    if why:
+        return True, '; '.join(why)
+    return False, f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng}, no static peers, no Fast DDS profile'
 
 
 def control_qos(mode: str) -> QoSProfile:
@@ -426,7 +497,6 @@ def make_executor():
     Spun with a spin_once loop: EventsExecutor.spin() was seen here not to
     deliver subscription callbacks and to ignore SIGINT.
     """
-    import os
     if os.environ.get('FTC_ROS_EXECUTOR', 'events') == 'single':
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor()
@@ -455,6 +525,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
 
     ``intra_process``: messages between the nodes of the process go through
     :mod:`ftc_ros.nodes.intra` (in-process queue) instead of the middleware.
+
+    Before ``rclpy.init`` an unset (or empty) ROS_AUTOMATIC_DISCOVERY_RANGE becomes
+    LOCALHOST (:func:`localhost_default`; rcl would take SUBNET), logged once after it.
     """
     from ..scenario import ScenarioError
     from ..systems import UnknownSystem
@@ -464,7 +537,10 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         print(f'\nUsage: ros2 run ftc_ros {usage} --ros-args --params-file SCENARIO.yaml '
               '[-p name:=value ...]')
         return 0
+    set_localhost = localhost_default()
     rclpy.init(args=args)
+    if set_localhost:
+        rclpy.logging.get_logger('ftc_ros').info(LOCALHOST_NOTE)
     nodes: List[Node] = []
     code = 0
 

@@ -11,6 +11,13 @@ intermittent, ...), or a failure set the controller cannot face (the system's
 pattern checker: its paper's assumptions) is refused unless ``force``:
 nothing changes and no event is recorded.
 
+Exposure: ``~/inject`` and ``~/clear`` change the running plant, so in a discovery
+set-up that reaches beyond this host (:func:`ftc_ros.nodes.common.exposure`:
+ROS_AUTOMATIC_DISCOVERY_RANGE SUBNET or SYSTEM_DEFAULT, a ROS_STATIC_PEERS, a Fast
+DDS profile) they are served only with ``graph.allow_remote_inject:=true``; the node
+logs a warning either way (exposed, or not served and how to serve them). ``~/list``
+is always served.
+
 Sensor faults (``target`` TARGET_SENSOR, ``sensor`` the measured signal's name)
 are checked the same way (plus: a permanent stuck / dropout / garbage on a
 signal the law feeds back, or a scale <= 0, needs ``force``) and forwarded to
@@ -46,8 +53,8 @@ from ..core.faults import FaultError, check_fault, sensor_assumption_problem
 from ..systems import system_of
 from . import ros2_control as r2c
 from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
-                     events_qos, finite_vector, float_array, graph_parameters, latched_qos,
-                     run_node, scenario_from_parameters, stamp_from_ns, wall)
+                     events_qos, exposure, finite_vector, float_array, graph_parameters,
+                     latched_qos, run_node, scenario_from_parameters, stamp_from_ns, wall)
 from .driver import JUMP, READY, RESEND, StepSync
 from .intra import create_publisher, create_subscription
 
@@ -99,8 +106,14 @@ class FailureInjector(Node):
         else:
             self.sub = create_subscription(self, ActuatorCommand, 'actuators/command',
                                            self._command, qos)
-        self.create_service(InjectFailure, '~/inject', self._inject)
-        self.create_service(ClearFailures, '~/clear', self._clear)
+        # ~/inject and ~/clear change the running plant: in a discovery set-up that reaches
+        # beyond this host (common.exposure) only with graph.allow_remote_inject
+        wider, self.exposure = exposure()
+        self.wider = wider
+        self.serves_inject = not wider or bool(self.g['graph.allow_remote_inject'])
+        if self.serves_inject:
+            self.create_service(InjectFailure, '~/inject', self._inject)
+            self.create_service(ClearFailures, '~/clear', self._clear)
         self.create_service(ListActuators, '~/list', self._list)
         self.sync = StepSync(self.mode, ('command',), trigger='command')
         self.event_ids = {}
@@ -114,8 +127,28 @@ class FailureInjector(Node):
         # the first log call costs tens of ms (rosout set-up): pay it now, not at a failure
         self.get_logger().info(f'{self.scn.name}: {self.N} actuators, {self.layer.n_ev} '
                                f'scheduled failures, {self.mode}')
+        self._log_exposure()
         if not self.g['graph.wait_for_start']:
             self.gate.start_now()
+
+    def _log_exposure(self) -> None:
+        """One line on who can reach ~/inject; a warning when discovery goes beyond this host."""
+        if not self.wider:
+            self.get_logger().info(f'~/inject and ~/clear served on this host only '
+                                   f'({self.exposure})')
+            return
+        if self.serves_inject:
+            self.get_logger().warning(
+                f'~/inject and ~/clear are exposed beyond this host: {self.exposure} '
+                f'(graph.allow_remote_inject is true: whoever reaches this ROS_DOMAIN_ID can '
+                f'change the plant)')
+        else:
+            self.get_logger().warning(
+                f'~/inject and ~/clear are NOT served: discovery reaches beyond this host '
+                f'({self.exposure}); to serve them set graph.allow_remote_inject:=true '
+                f'(ftc-ros run --set graph.allow_remote_inject=true), or keep discovery on this '
+                f'host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, no ROS_STATIC_PEERS, no Fast '
+                f'DDS profile)')
 
     def _start(self) -> None:
         self.t_start = wall()
