@@ -35,8 +35,9 @@ Structure, as rcl and rclpy accept it:
 Rejected, each with a :class:`ParamsError` naming the file, the key, what was
 expected and what was found: nested lists, lists of mappings, empty lists and
 empty mappings (rcl leaves the parameter unset and the node refuses it), lists
-mixing types (``[1, 2.0]``: rcl refuses it), aliases, empty values, and node
-names that rmw refuses. Stricter than rcl, because rcl's reading is surely not
+mixing types (``[1, 2.0]``: rcl refuses it), aliases, collections nested more
+than :data:`MAX_DEPTH` levels deep, empty values, and node names that rmw refuses.
+Stricter than rcl, because rcl's reading is surely not
 what was meant: ``~`` / ``null`` (rcl makes them the string ``'null'``; quote
 them if a string is meant), a parameter set twice in one node section (rcl
 keeps the type of the first and the value of the last), keys that look like
@@ -79,7 +80,7 @@ from yaml.composer import Composer
 from yaml.events import AliasEvent
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 from yaml.parser import Parser
-from yaml.reader import Reader
+from yaml.reader import Reader, ReaderError
 from yaml.resolver import BaseResolver
 from yaml.scanner import Scanner
 
@@ -165,6 +166,8 @@ def _strtoll(text: str) -> int | None:
     if m is None:
         return None
     sign, hexd, octd, decd = m.groups()
+    if decd is not None and len(decd) > 19:
+        return None  # beyond int64 (and past Python's int() digit limit for long ones)
     if hexd is not None:
         v = int(hexd, 16)
     elif octd is not None:
@@ -268,11 +271,30 @@ class _Resolver(BaseResolver):
         return _IMPLICIT_TAG
 
 
+class _TooDeep(Exception):
+    def __init__(self, mark) -> None:
+        super().__init__('too deep')
+        self.mark = mark
+
+
+#: the deepest nesting of YAML collections the loader takes (PyYAML's composer recurses:
+#: deeper input would end in a RecursionError; a params file is a few levels deep)
+MAX_DEPTH = 100
+
+
 class _Composer(Composer):
+    _depth = 0
+
     def compose_node(self, parent, index):
         if self.check_event(AliasEvent):
             raise _AliasFound(self.peek_event().start_mark)
-        return super().compose_node(parent, index)
+        self._depth += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _TooDeep(self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
 
 
 class _Loader(Reader, Scanner, Parser, _Composer, _Resolver):
@@ -285,7 +307,11 @@ class _Loader(Reader, Scanner, Parser, _Composer, _Resolver):
 
 
 def _compose_all(text: str, file: str) -> list[Node]:
-    loader = _Loader(text)
+    try:
+        loader = _Loader(text)
+    except ReaderError as exc:  # a character YAML does not allow
+        line = text.count('\n', 0, exc.position) + 1
+        raise ParamsError(file, f'<line {line}>', 'valid YAML', str(exc), line) from None
     try:
         docs = []
         while loader.check_node():
@@ -295,6 +321,14 @@ def _compose_all(text: str, file: str) -> list[Node]:
         line = exc.mark.line + 1
         raise ParamsError(file, f'<line {line}>', 'no YAML aliases (rcl refuses them)',
                           '*alias', line) from None
+    except _TooDeep as exc:
+        line = exc.mark.line + 1
+        raise ParamsError(file, f'<line {line}>', f'YAML nested at most {MAX_DEPTH} levels '
+                          f'deep', 'deeper nesting', line) from None
+    except RecursionError:
+        line = loader.line + 1
+        raise ParamsError(file, f'<line {line}>', 'YAML nested less deeply',
+                          'nesting beyond the recursion limit', line) from None
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         line = mark.line + 1 if mark is not None else None

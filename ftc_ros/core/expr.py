@@ -49,6 +49,11 @@ class ExprError(ValueError):
     """An expression string that is not one of the accepted forms."""
 
 
+#: the deepest nesting (parentheses, function calls, signs, powers) the parser takes: it
+#: recurses, so deeper text would end in a RecursionError
+MAX_DEPTH = 64
+
+
 Fn = Callable[[np.ndarray], np.ndarray]
 
 
@@ -68,6 +73,7 @@ class _Parser:
             self.tokens.append((kind, m.group(kind), m.start(kind)))
             pos = m.end()
         self.i = 0
+        self.depth = 0
 
     def peek(self) -> Tuple[str, str, int]:
         return self.tokens[self.i] if self.i < len(self.tokens) else ('end', '', len(self.text))
@@ -109,11 +115,18 @@ class _Parser:
         return fn, const
 
     def unary(self):
-        if self.peek()[1] in ('-', '+'):
-            op = self.take()[1]
-            fn, const = self.unary()
-            return ((lambda t, f=fn: -f(t)) if op == '-' else fn), const
-        return self.power()
+        if self.depth >= MAX_DEPTH:
+            raise ExprError(f'nested more than {MAX_DEPTH} levels deep at position '
+                            f'{self.peek()[2]} in {self.text!r}')
+        self.depth += 1
+        try:
+            if self.peek()[1] in ('-', '+'):
+                op = self.take()[1]
+                fn, const = self.unary()
+                return ((lambda t, f=fn: -f(t)) if op == '-' else fn), const
+            return self.power()
+        finally:
+            self.depth -= 1
 
     def power(self):
         fn, const = self.atom()

@@ -8,7 +8,8 @@ controller can face it (the assumptions) is each system's pattern checker and
 ``field`` is the name of the offending field (``value``, ``duty``, ...), so a
 caller can prefix it with the key or the request field it came from.
 
-Domains (value is the mode's parameter):
+Start time and duration are in [0, :data:`MAX_TIME`] s, an intermittent period in
+(0, :data:`MAX_TIME`]. Domains (value is the mode's parameter):
 
 ============  =======  ==================================================
 mode          target   value (value2)
@@ -44,6 +45,10 @@ from .codes import (ACTUATOR_MODES, DELAYED, DROPOUT, GARBAGE, HEALTHY, INTERMIT
 
 #: the most steps a delayed sensor may lag (its ring buffer's length)
 MAX_DELAY_STEPS = 1_000_000
+
+#: the latest start time, the longest duration and the longest intermittent period of a
+#: fault (s, about 31 years): beyond, its step no longer fits the layers' int64 step counters
+MAX_TIME = 1.0e9
 
 #: modes whose value is their parameter (a request without a value is refused)
 _NEEDS_VALUE = {
@@ -107,6 +112,10 @@ def check_fault(target: int, mode: int, value: Optional[float] = 0.0, value2: fl
         raise FaultError('start_time', f'expected >= 0 s, found {start_time!r}')
     if duration < 0:
         raise FaultError('duration', f'expected >= 0 s (0 = permanent), found {duration!r}')
+    if start_time > MAX_TIME:
+        raise FaultError('start_time', f'expected <= {MAX_TIME:g} s, found {start_time!r}')
+    if duration > MAX_TIME:
+        raise FaultError('duration', f'expected <= {MAX_TIME:g} s, found {duration!r}')
     m = mode
     if mode == INTERMITTENT:
         if inner == INTERMITTENT:
@@ -118,6 +127,8 @@ def check_fault(target: int, mode: int, value: Optional[float] = 0.0, value2: fl
         p = _finite('period', period)
         if p <= 0:
             raise FaultError('period', f'expected > 0 s, found {period!r}')
+        if p > MAX_TIME:
+            raise FaultError('period', f'expected <= {MAX_TIME:g} s, found {period!r}')
         d = _finite('duty', duty)
         if not 0.0 < d <= 1.0:
             raise FaultError('duty', f'expected a share in (0, 1], found {duty!r}')
