@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -77,7 +78,7 @@ def soak(minutes: float, out: Path, compose: bool = False, sample_s: float = 1.0
             time.sleep(0.2)
         if not pids_file.exists():
             raise RuntimeError(f'no pids.json: {proc.communicate(timeout=60)[0][-2000:]}')
-        pids = {n: p for n, p in json.loads(pids_file.read_text()).items()}
+        pids = json.loads(pids_file.read_text())
         by_pid: Dict[int, str] = {}
         for name, pid in pids.items():          # composed: one process for several nodes
             by_pid.setdefault(pid, name if not compose else 'graph_container')
@@ -99,13 +100,32 @@ def soak(minutes: float, out: Path, compose: bool = False, sample_s: float = 1.0
             time.sleep(max(0.0, next_t - time.monotonic()))
         output = proc.communicate(timeout=600)[0]
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if proc.poll() is None:         # the launcher stops its nodes on SIGINT
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        _kill_leftovers(out)
     timing = out / 'timing.json'
     data = json.loads(timing.read_text()) if timing.exists() else {}
     return {'nodes': series, 'returncode': proc.returncode, 'output': output,
             'missed': data.get('missed', []), 'dt': 0.005, 'minutes': minutes}
+
+
+def _kill_leftovers(out: Path) -> None:
+    """SIGKILL a node of the run still alive (pids.json; only processes of ftc_ros)."""
+    try:
+        pids = set(json.loads((out / 'pids.json').read_text()).values())
+    except (OSError, ValueError):
+        return
+    for pid in pids:
+        try:
+            if b'ftc_ros' in Path(f'/proc/{pid}/cmdline').read_bytes():
+                os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
 
 
 def at(series: List[dict], t: float) -> dict:

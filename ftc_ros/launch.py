@@ -148,8 +148,10 @@ class Graph:
                 args += extra.get(name, [])
                 self._start(name, args, out)
                 self.proc_of[name] = name
-        (out / 'pids.json').write_text(json.dumps({n: self.procs[p].pid
-                                                   for n, p in self.proc_of.items()}))
+        # written whole, then renamed: a reader never sees a half-written file
+        tmp = out / 'pids.json.tmp'
+        tmp.write_text(json.dumps({n: self.procs[p].pid for n, p in self.proc_of.items()}))
+        os.replace(tmp, out / 'pids.json')
 
     def _start(self, name: str, args: List[str], out: Path) -> None:
         log = out / 'logs' / f'{name}.log'
