@@ -15,11 +15,12 @@ import bench_soak  # noqa: E402
 MB = 1e6
 #: RSS growth allowed from the end of minute 1 to the end of minute 2, per node
 RSS_GROWTH = 5 * MB
-#: the recorder's MCAP writer keeps the summary until the bag is closed, by design: a chunk
+#: the recorder's MCAP writer keeps the bag's summary until it closes, by design: a chunk
 #: index per chunk (a chunk at least every bag.flush_period = 0.5 s: 120 a minute) with a
 #: message-index offset per channel (~12 channels x 26 B) and ~80 B of its own, about
-#: 120 x 400 B = 48 kB a minute, plus per-channel statistics of fixed size; 1 MB covers it
-#: twenty times over (measured here: 0.15-0.36 MB a minute in all)
+#: 120 x 400 B = 48 kB a minute. The recorder grew more than that in the 30-minute soak
+#: here (0.35 MiB a minute, steady; not broken down), so it gets 1 MB on top of the 5 MB
+#: (plant_sim, whose timing record grows 0.56 MiB a minute by design, stays within 5 MB)
 RECORDER_ALLOWANCE = 1 * MB
 
 
