@@ -30,6 +30,8 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:          # run from a checkout
+    sys.path.insert(0, str(ROOT))
 KAMALI = ROOT / 'config' / 'kamali2017.yaml'
 #: the realtime test's settings (tests/test_graph.py): 200 Hz, the gains that hold there
 SETS = ['scenario.dt=0.005', 'controller.gamma=[50.0, 10.0]', 'failures.times=[10.0, 20.0]']
@@ -107,25 +109,12 @@ def soak(minutes: float, out: Path, compose: bool = False, sample_s: float = 1.0
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        _kill_leftovers(out)
+        from ftc_ros.launch import kill_leftover_nodes
+        kill_leftover_nodes(out)
     timing = out / 'timing.json'
     data = json.loads(timing.read_text()) if timing.exists() else {}
     return {'nodes': series, 'returncode': proc.returncode, 'output': output,
             'missed': data.get('missed', []), 'dt': 0.005, 'minutes': minutes}
-
-
-def _kill_leftovers(out: Path) -> None:
-    """SIGKILL a node of the run still alive (pids.json; only processes of ftc_ros)."""
-    try:
-        pids = set(json.loads((out / 'pids.json').read_text()).values())
-    except (OSError, ValueError):
-        return
-    for pid in pids:
-        try:
-            if b'ftc_ros' in Path(f'/proc/{pid}/cmdline').read_bytes():
-                os.kill(pid, signal.SIGKILL)
-        except OSError:
-            pass
 
 
 def at(series: List[dict], t: float) -> dict:

@@ -93,6 +93,25 @@ def pick_domain_id() -> int:
     return 1 + (os.getpid() * 7 + int(time.time())) % 101
 
 
+def kill_leftover_nodes(out: Path) -> None:
+    """SIGKILL any node process of the run in ``out`` still alive (its pids.json).
+
+    The launcher stops them itself; this is the safety net of callers that interrupt a
+    run (tests, benchmarks). Only processes that still run ftc_ros code are killed (a pid
+    may be reused).
+    """
+    try:
+        pids = set(json.loads((Path(out) / 'pids.json').read_text()).values())
+    except (OSError, ValueError):
+        return
+    for pid in pids:
+        try:
+            if b'ftc_ros' in Path(f'/proc/{pid}/cmdline').read_bytes():
+                os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+
+
 def graph_env(domain_id: int) -> Dict[str, str]:
     """Environment of the node processes."""
     from .nodes.common import localhost_default     # the nodes' own rule (run_nodes)

@@ -1,9 +1,7 @@
 """Shared test fixtures: ROS isolation, the repo's paths, helper processes."""
 from __future__ import annotations
 
-import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -64,24 +62,9 @@ class Procs:
 
 
 def kill_run_leftovers(out: Path) -> None:
-    """SIGKILL any node process of the run in ``out`` still alive (its pids.json).
-
-    The launcher stops them itself; this is the safety net of tests that interrupt a
-    run. Only processes that still run ftc_ros code are killed (a pid may be reused).
-    """
-    pids = Path(out) / 'pids.json'
-    if not pids.exists():
-        return
-    for pid in set(json.loads(pids.read_text()).values()):
-        try:
-            cmdline = open(f'/proc/{pid}/cmdline', 'rb').read()
-        except OSError:
-            continue
-        if b'ftc_ros' in cmdline:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
+    """SIGKILL any node process of the run in ``out`` still alive (launch.kill_leftover_nodes)."""
+    from ftc_ros.launch import kill_leftover_nodes
+    kill_leftover_nodes(out)
 
 
 @pytest.fixture(scope='session')
