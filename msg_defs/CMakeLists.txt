@@ -35,6 +35,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FailureState.msg"
   "msg/ControllerStatus.msg"
   "msg/MeasuredState.msg"
+  "msg/Checkpoint.msg"
   "srv/InjectFailure.srv"
   "srv/ClearFailures.srv"
   "srv/ListActuators.srv"

@@ -34,12 +34,17 @@ ACTUATOR_MODES = (HEALTHY, STUCK, LOCK_IN_PLACE, FLOAT, HARD_OVER, LOSS_OF_EFFEC
 SENSOR_MODES = (HEALTHY, STUCK, BIAS, DRIFT, SCALE, NOISE, GARBAGE, DELAYED, SLOW, DROPOUT,
                 INTERMITTENT)
 
-#: what a fault acts on (``FailureEvent.target``; issue 14 adds ``node``)
-TARGET_ACTUATOR, TARGET_SENSOR = 0, 1
-TARGET_NAMES = ['actuator', 'sensor']
+#: what an event concerns (``FailureEvent.target``): a fault of an actuator or a sensor, or
+#: a node of the graph that died or was restarted (the launcher's record; not injectable)
+TARGET_ACTUATOR, TARGET_SENSOR, TARGET_NODE = 0, 1, 2
+TARGET_NAMES = ['actuator', 'sensor', 'node']
 
-SOURCE_SCHEDULE, SOURCE_SERVICE, SOURCE_WATCHDOG, SOURCE_EXPIRED = range(4)
-SOURCE_NAMES = ['schedule', 'service', 'watchdog', 'expired']
+SOURCE_SCHEDULE, SOURCE_SERVICE, SOURCE_WATCHDOG, SOURCE_EXPIRED, SOURCE_LAUNCHER = range(5)
+SOURCE_NAMES = ['schedule', 'service', 'watchdog', 'expired', 'launcher']
+
+#: what happened to a node (``FailureEvent.node_event`` with target TARGET_NODE)
+NODE_DIED, NODE_RESTARTED, NODE_GAVE_UP = 1, 2, 3
+NODE_EVENT_NAMES = {NODE_DIED: 'died', NODE_RESTARTED: 'restarted', NODE_GAVE_UP: 'gave up'}
 
 
 def mode_from_name(name: str) -> int:

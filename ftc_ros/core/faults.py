@@ -98,7 +98,8 @@ def check_fault(target: int, mode: int, value: Optional[float] = 0.0, value2: fl
     """
     if target not in (TARGET_ACTUATOR, TARGET_SENSOR):
         raise FaultError('target', f'expected one of 0 ({TARGET_NAMES[0]}), 1 ({TARGET_NAMES[1]}),'
-                                   f' found {target!r}')
+                                   f' found {target!r} (2, {TARGET_NAMES[2]}, is the '
+                                   f"launcher's record of a node's restart, not a fault)")
     kind = TARGET_NAMES[target]
     modes = ACTUATOR_MODES if target == TARGET_ACTUATOR else SENSOR_MODES
     if mode not in modes:

@@ -26,12 +26,20 @@ uint8 MODE_INTERMITTENT=16          # inner_mode on and off: period, duty (or se
 # What failed (field `target`).
 uint8 TARGET_ACTUATOR=0
 uint8 TARGET_SENSOR=1
+uint8 TARGET_NODE=2       # a node of the graph died or was restarted (the launcher's record)
 
 # Where the event came from (field `source`).
 uint8 SOURCE_SCHEDULE=0   # the scenario file's failure schedule
 uint8 SOURCE_SERVICE=1    # the injector's ~/inject or ~/clear service
 uint8 SOURCE_WATCHDOG=2   # the realtime watchdog (stale command)
 uint8 SOURCE_EXPIRED=3    # the end of a failure with a finite duration
+uint8 SOURCE_LAUNCHER=4   # the launcher (ftc-ros run): a node event, target = TARGET_NODE
+
+# What happened to the node (field `node_event`, target = TARGET_NODE).
+uint8 NODE_DIED=1         # its process ended during the run; value = exit code (-N: signal N)
+uint8 NODE_RESTARTED=2    # respawned and running again; value = restarts so far,
+                          # value2 = seconds from its death to its first output after it
+uint8 NODE_GAVE_UP=3      # not restarted again: the respawn limit was reached
 
 std_msgs/Header header    # stamp = simulated time at which the event took effect
 uint32 event_id
@@ -55,3 +63,6 @@ bool random               # MODE_INTERMITTENT: each period on with probability d
 uint64 seed               # NOISE, GARBAGE, random INTERMITTENT: draws are a function of
                           # (seed, the signal's name, step); 0 = the scenario's faults.seed
 uint64 step               # control step at which it took effect
+# Appended for node events (issue 14).
+string node               # the node's name when target = TARGET_NODE
+uint8 node_event          # NODE_* when target = TARGET_NODE
