@@ -36,8 +36,9 @@ from . import ros2_control as r2c
 from .common import (Diagnostics, ReadyReporter, check_graph_scenario, control_qos,
                      create_timer, finite_vector, float_array, graph_parameters, reference_qos,
                      run_node, scenario_from_parameters)
+from .checkpoint import Checkpointer, Standby, standby_subscription
 from .driver import JUMP, READY, RESEND, WAIT, StepSync
-from .intra import create_publisher, create_subscription
+from .intra import create_publisher
 from .reference_model import realtime_window
 
 
@@ -72,6 +73,22 @@ class AdaptiveController(Node):
                                       f'{self.get_fully_qualified_name()}>')
         self.r2c = None
         self.waiting = None
+        sensed = system.sensors(self.scn).sensed
+        self.sensed = sensed
+        self.hold = SensorHold(size[sensed]) if sensed else None
+        self.ckpt = Checkpointer(self, self.g, self.scn.dt_ns, self._parts, self._restore,
+                                 lambda: self.ctrl.k)
+        #: resumed from a checkpoint: the first state's step is reached by resume_to
+        self.resync = False
+        #: a standby (graph.standby) drops its input until it takes over
+        self.standby = None
+        self.active = True
+        if self.g['graph.standby']:
+            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
+            self.active = False
+        elif self.g['graph.resume']:
+            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
+            self.resync = True
         if self.interface == 'ros2_control':
             from sensor_msgs.msg import JointState
             from std_msgs.msg import Float64MultiArray
@@ -84,18 +101,17 @@ class AdaptiveController(Node):
             self.Float64MultiArray = Float64MultiArray
             self.cmd_pub = create_publisher(self, Float64MultiArray, r2c.CONTROLLER_COMMANDS,
                                             r2c.command_qos())
-            create_subscription(self, JointState, r2c.JOINT_STATES, self._joint_state,
-                                r2c.joint_state_sub_qos())
+            standby_subscription(self, self.standby, JointState, r2c.JOINT_STATES,
+                                 self._joint_state, r2c.joint_state_sub_qos())
         else:
-            create_subscription(self, MeasuredState, 'sensors/measured', self._state, qos)
-        sensed = system.sensors(self.scn).sensed
-        self.sensed = sensed
-        self.hold = SensorHold(size[sensed]) if sensed else None
-        create_subscription(self, ReferenceState, 'reference/state', self._reference,
-                            qos if not ahead else reference_qos(ahead))
+            standby_subscription(self, self.standby, MeasuredState, 'sensors/measured',
+                                 self._state, qos)
+        standby_subscription(self, self.standby, ReferenceState, 'reference/state',
+                             self._reference, qos if not ahead else reference_qos(ahead),
+                             keep=int(self.g['graph.reference_window']) + 10)
         create_timer(self, 1.0, self._diagnostics)
         if self.g['graph.wait_for_start']:
-            self.ready = ReadyReporter(self, self.get_name())
+            self.ready = ReadyReporter(self, self.get_name(), standby=self.standby is not None)
         self.get_logger().info(f'{self.scn.name}: controller {self.ctrl.kind}, {self.mode}')
 
     def _bad(self, what: str, step: int) -> None:
@@ -114,8 +130,15 @@ class AdaptiveController(Node):
             self.get_logger().warning(f'dropped {what} with a wrong length or a non-finite entry',
                                    throttle_duration_sec=1.0)
 
+    def _take_over(self) -> None:
+        """Standby: the checkpoint is restored; from now on this is the controller."""
+        self.active = True
+        self.resync = True
+        for msg in self.standby.kept('reference/state'):     # those published ahead
+            self._reference(msg)
+
     def _reference(self, msg: ReferenceState) -> None:
-        if self.error:
+        if not self.active or self.error:
             return
         vals = (finite_vector(msg.r, self.ref_sizes[0]), finite_vector(msg.y_m, self.ref_sizes[1]),
                 finite_vector(msg.y_m_dot, self.ref_sizes[2]),
@@ -139,9 +162,13 @@ class AdaptiveController(Node):
                 self._compute(got)
 
     def _state(self, msg: MeasuredState) -> None:
-        if self.error or msg.status != PlantState.STATUS_RUNNING:
+        if not self.active or self.error or msg.status != PlantState.STATUS_RUNNING:
             return
         verdict, got = self.sync.offer('state', msg.step, msg, self.ctrl.k)
+        if verdict == JUMP and self.resync:
+            # lockstep, resumed: the plant waits at a step past the checkpoint's
+            self._resume_to(msg.step)
+            verdict, got = self.sync.offer('state', msg.step, msg, self.ctrl.k)
         if verdict == RESEND:
             self.sync.answer_resend(msg.step, self.pub.publish)
         elif verdict == JUMP:
@@ -152,7 +179,7 @@ class AdaptiveController(Node):
 
     def _joint_state(self, msg) -> None:
         """ros2_control: a joint state (no step counter: the step is its stamp's)."""
-        if self.error:
+        if not self.active or self.error:
             return
         k_now = None
         if not self.clock.placed:       # graph.stamp_origin reference: the first state
@@ -184,10 +211,10 @@ class AdaptiveController(Node):
                 self.get_logger().warning(f'dropped a joint state: {exc}',
                                           throttle_duration_sec=1.0)
                 return
-            self.ctrl.set_step(k)
+            self._set_step(k)
         else:
             if self.mode == 'realtime':
-                self.ctrl.set_step(k)
+                self._set_step(k)
             if self.hold is not None:
                 self._hold(msg)
             x = finite_vector(msg.x, self.sizes[0])
@@ -196,6 +223,7 @@ class AdaptiveController(Node):
             if x is None or y is None or y_dot is None:
                 self._bad('sensors/measured', k)
                 return
+        self.resync = False
         v, e = self.ctrl.step(x, y, y_dot, *ref)
         if self.r2c is not None:        # the loop's message first
             self.cmd_pub.publish(r2c.command_message(v, self.Float64MultiArray))
@@ -218,6 +246,41 @@ class AdaptiveController(Node):
         if self.hold is not None:
             st.held_samples = self.hold.held
         self.status_pub.publish(st)
+        self.ckpt.maybe()
+
+    def _set_step(self, k: int) -> None:
+        if self.resync:
+            self._resume_to(k)
+        else:
+            self.ctrl.set_step(k)
+
+    def _resume_to(self, k: int) -> None:
+        """Resumed: step k of the plant follows the checkpoint's; the gap is re-synchronised.
+
+        The role's ``resume_to`` (filters over the gap, estimates kept: no measurement
+        came while this node was down), or its elapsed-time ``set_step`` for a system
+        without one.
+        """
+        self.resync = False
+        gap = k - self.ctrl.k
+        getattr(self.ctrl, 'resume_to', self.ctrl.set_step)(k)
+        self.get_logger().info(f'resumed at step {k}: {gap} steps after the checkpoint')
+
+    def _parts(self):
+        parts = {'controller': self.ctrl.get_state()}
+        if self.hold is not None:
+            parts['hold'] = self.hold.get_state()
+        return parts
+
+    def _restore(self, parts) -> None:
+        self.ctrl.set_state(parts['controller'])
+        if self.hold is not None:
+            self.hold.set_state(parts['hold'])
+
+    def on_shutdown(self) -> None:
+        """A clean exit: the last checkpoint (none from a standby that never took over)."""
+        if self.active:
+            self.ckpt.final()
 
     def _hold(self, msg: MeasuredState) -> None:
         """Replace the invalid samples of the sensed field by the last valid ones (in place)."""
@@ -230,6 +293,8 @@ class AdaptiveController(Node):
             setattr(msg, self.sensed, float_array(z))
 
     def _diagnostics(self) -> None:
+        if not self.active:
+            return
         level = DiagnosticStatus.ERROR if self.error else DiagnosticStatus.OK
         self.diag.publish(level, self.error or 'ok', {'step': self.ctrl.k,
                                                       'bad_inputs': self.bad_inputs})

@@ -57,6 +57,7 @@ from ..foxglove import schema as foxglove_schema
 from ..params import Field, ParamsError, validate
 from . import intra
 from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
+from .checkpoint import CHECKPOINTED, checkpoint_topic
 
 RECORDER_SCHEMA = {
     'bag.path': Field('str', doc='output bag directory (must not exist or be empty)'),
@@ -82,7 +83,10 @@ RECORDER_SCHEMA = {
 }
 
 EXTRA_TOPICS = {'failures/state': 'ftc_msgs/msg/FailureState',
-                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+                '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+                # the stateful nodes' checkpoints (nodes/checkpoint.py): what a respawned
+                # node restored, and the estimates' history at the checkpoint period
+                **{checkpoint_topic(n): 'ftc_msgs/msg/Checkpoint' for n in CHECKPOINTED}}
 
 #: stamped with the wall clock even in lockstep (log time: the newest simulated stamp)
 _WALL_STAMPED = {'diagnostic_msgs/msg/DiagnosticArray'}

@@ -73,6 +73,28 @@ GRAPH_SCHEMA: Dict[str, Field] = {
                                            'SYSTEM_DEFAULT, ROS_STATIC_PEERS, a Fast DDS '
                                            'profile or discovery server); without it they are '
                                            'served on LOCALHOST (or OFF) discovery only'),
+    'graph.checkpoint_period': Field('float', required=False, default=0.5, min=0.0,
+                                     doc='stateful nodes publish their state on '
+                                         '<node>/checkpoint every this many s of simulated '
+                                         'time (and on a clean exit); 0: only on exit'),
+    'graph.resume': Field('bool', required=False, default=False,
+                          doc='start from the newest checkpoint on <node>/checkpoint (ftc-ros '
+                              'run --respawn serves it) instead of step 0'),
+    'graph.resume_from': Field('str', required=False, default='',
+                               doc='graph.resume: a file holding the checkpoint (a serialised '
+                                   'ftc_msgs/Checkpoint, as ftc-ros run --respawn writes '
+                                   'it); empty: the newest on <node>/checkpoint'),
+    'graph.standby': Field('bool', required=False, default=False,
+                           doc='start dormant, a hot standby of ftc-ros run --respawn: built '
+                               'and matched but silent until SIGUSR1, then resume from '
+                               'graph.resume_from and take over'),
+    'graph.start_time': Field('float', required=False, default=0.0, min=0.0,
+                              doc="realtime, graph.resume: the run's start on the monotonic "
+                                  "clock (the launcher's /ftc/start); a resumed reference "
+                                  'model places its steps on it (0: on the next plant state)'),
+    'graph.resume_timeout': Field('float', required=False, default=10.0, min=0.0,
+                                  min_exclusive=True,
+                                  doc='graph.resume: wall s to wait for the checkpoint'),
     'watchdog.timeout': Field('float', required=False, default=0.05, min=0.0,
                               min_exclusive=True, doc='realtime: command age that trips (s)'),
     'watchdog.action': Field('str', required=False, default='hold', choices=['hold', 'safe'],
@@ -404,10 +426,14 @@ def create_timer(node: Node, period_s: float, callback: Callable[[], None]):
 
 
 class ReadyReporter:
-    """Publishes the node's name on /ftc/ready once its endpoints have matched their peers."""
+    """Publishes the node's name on /ftc/ready once its endpoints have matched their peers.
 
-    def __init__(self, node: Node, key: str):
+    A standby (graph.standby) publishes ``<name>:standby``.
+    """
+
+    def __init__(self, node: Node, key: str, standby: bool = False):
         self.node = node
+        self.label = f'{node.get_name()}:standby' if standby else node.get_name()
         self.needs = READY_NEEDS.get(key, {'pub': {}, 'sub': {}})
         if getattr(node, 'mode', 'lockstep') == 'realtime':
             self.needs = READY_NEEDS_REALTIME.get(key, self.needs)
@@ -426,7 +452,7 @@ class ReadyReporter:
                 if _matched(self.node, topic, kind) < need:
                     return
         self.done = True
-        self.pub.publish(String(data=self.node.get_name()))
+        self.pub.publish(String(data=self.label))
         self.timer.cancel()
 
 

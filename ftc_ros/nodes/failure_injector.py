@@ -52,11 +52,13 @@ from ..core.codes import INTERMITTENT, TARGET_ACTUATOR, TARGET_SENSOR
 from ..core.faults import FaultError, check_fault, sensor_assumption_problem
 from ..systems import system_of
 from . import ros2_control as r2c
-from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
-                     events_qos, exposure, finite_vector, float_array, graph_parameters,
-                     latched_qos, run_node, scenario_from_parameters, stamp_from_ns, wall)
+from .common import (Diagnostics, ReadyReporter, StartGate, check_graph_scenario, control_qos,
+                     create_timer, events_qos, exposure, finite_vector, float_array,
+                     graph_parameters, latched_qos, run_node, scenario_from_parameters,
+                     stamp_from_ns, wall)
+from .checkpoint import Checkpointer, Standby, standby_subscription
 from .driver import JUMP, READY, RESEND, StepSync
-from .intra import create_publisher, create_subscription
+from .intra import create_publisher
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
@@ -75,6 +77,25 @@ class FailureInjector(Node):
         self.check = system.pattern_checker(self.scn)
         self.N = self.layer.N
         self.dt_ns = self.scn.dt_ns
+        sensors = system.sensors(self.scn)
+        self.sensor_names = list(sensors.names)
+        self.next_sensor_id = sensors.n_ev + 1      # the plant numbers them so
+        self.event_ids = {}
+        self.next_event_id = 1
+        self.ckpt = Checkpointer(self, self.g, self.dt_ns, self._parts, self._restore,
+                                 lambda: self.layer.k)
+        #: resumed from a checkpoint (before any subscription exists: the resume spins the
+        #: node): the first command's step is taken as it comes
+        self.resync = False
+        #: a standby (graph.standby) drops its input, serves nothing, until it takes over
+        self.standby = None
+        self.active = True
+        if self.g['graph.standby']:
+            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
+            self.active = False
+        elif self.g['graph.resume']:
+            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
+            self.resync = True
         qos = control_qos(self.mode)
         self.interface = self.g['graph.interface']
         check_graph_scenario(self.g, self.scn, f'<parameters of '
@@ -88,48 +109,64 @@ class FailureInjector(Node):
             self.pub = create_publisher(self, ActuatorCommand, 'actuators/applied', qos)
         self.event_pub = create_publisher(self, FailureEvent, 'failures/events', events_qos())
         self.sensor_pub = create_publisher(self, FailureEvent, 'sensors/requests', events_qos())
-        sensors = system.sensors(self.scn)
-        self.sensor_names = list(sensors.names)
-        self.next_sensor_id = sensors.n_ev + 1      # the plant numbers them so
         self.state_pub = create_publisher(self, FailureState, 'failures/state', latched_qos())
         self.diag = Diagnostics(self)
         self.t_start = wall()
         if self.r2c:
-            from sensor_msgs.msg import JointState
-            self.sub = create_subscription(self, Float64MultiArray, r2c.CONTROLLER_COMMANDS,
-                                           self._command_array, r2c.command_qos())
             # the plant's time, for the schedule (the commands carry no step)
             self.clock = r2c.StampClock(self.dt_ns, self.g['graph.stamp_origin'])
             self.k_state = 0
-            create_subscription(self, JointState, r2c.JOINT_STATES, self._joint_state,
-                                r2c.joint_state_sub_qos())
+        if self.r2c:
+            from sensor_msgs.msg import JointState
+            self.sub = standby_subscription(self, self.standby, Float64MultiArray,
+                                            r2c.CONTROLLER_COMMANDS, self._command_array,
+                                            r2c.command_qos())
+            standby_subscription(self, self.standby, JointState, r2c.JOINT_STATES,
+                                 self._joint_state, r2c.joint_state_sub_qos())
         else:
-            self.sub = create_subscription(self, ActuatorCommand, 'actuators/command',
-                                           self._command, qos)
+            self.sub = standby_subscription(self, self.standby, ActuatorCommand,
+                                            'actuators/command', self._command, qos)
         # ~/inject and ~/clear change the running plant: in a discovery set-up that reaches
         # beyond this host (common.exposure) only with graph.allow_remote_inject
         wider, self.exposure = exposure()
         self.wider = wider
         self.serves_inject = not wider or bool(self.g['graph.allow_remote_inject'])
-        if self.serves_inject:
-            self.create_service(InjectFailure, '~/inject', self._inject)
-            self.create_service(ClearFailures, '~/clear', self._clear)
-        self.create_service(ListActuators, '~/list', self._list)
+        if self.standby is None:
+            self._serve()
         self.sync = StepSync(self.mode, ('command',), trigger='command')
-        self.event_ids = {}
-        self.next_event_id = 1
         self.last_cmd_wall = None
         self.watchdog_on = False
         self.bad_inputs = 0
         self.error = ''
-        self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
-        self._publish_failure_state()
+        if self.standby is None:
+            self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
+            self._publish_failure_state()
+        elif self.g['graph.wait_for_start']:
+            self.ready = ReadyReporter(self, self.get_name(), standby=True)
         # the first log call costs tens of ms (rosout set-up): pay it now, not at a failure
         self.get_logger().info(f'{self.scn.name}: {self.N} actuators, {self.layer.n_ev} '
-                               f'scheduled failures, {self.mode}')
+                               f'scheduled failures, {self.mode}'
+                               f'{" (standby)" if self.standby is not None else ""}')
         self._log_exposure()
-        if not self.g['graph.wait_for_start']:
+        if self.standby is None and not self.g['graph.wait_for_start']:
             self.gate.start_now()
+        elif self.standby is None and self.resync:
+            self.gate.start_soon(self)      # resumed: the run has started long ago
+
+    def _serve(self) -> None:
+        """The services (~/inject and ~/clear only where exposure allows them)."""
+        if self.serves_inject:
+            self.create_service(InjectFailure, '~/inject', self._inject)
+            self.create_service(ClearFailures, '~/clear', self._clear)
+        self.create_service(ListActuators, '~/list', self._list)
+
+    def _take_over(self) -> None:
+        """Standby: the checkpoint is restored; from now on this is the injector."""
+        self.active = True
+        self.resync = True
+        self._serve()
+        self._publish_failure_state()
+        self._start()
 
     def _log_exposure(self) -> None:
         """One line on who can reach ~/inject; a warning when discovery goes beyond this host."""
@@ -158,9 +195,12 @@ class FailureInjector(Node):
 
     # -- per step -----------------------------------------------------------------------------
     def _command(self, msg: ActuatorCommand) -> None:
-        if self.error:
+        if not self.active or self.error:
             return
         verdict, _ = self.sync.offer('command', msg.step, msg, self.layer.k)
+        if verdict == JUMP and self.resync:
+            # lockstep, resumed: the controller is at a step past the checkpoint's
+            verdict, _ = self.sync.offer('command', msg.step, msg, msg.step)
         if verdict == RESEND:
             self.sync.answer_resend(msg.step, self.pub.publish)     # same answer, no new step
             return
@@ -191,6 +231,10 @@ class FailureInjector(Node):
         if self.watchdog_on:
             self.watchdog_on = False
             self._watchdog_event(False)
+        if self.resync:
+            self.resync = False
+            self.get_logger().info(f'resumed at step {k}: {k - self.layer.k} steps after the '
+                                   f'checkpoint')
         self.layer.k = k
         u = self.layer.step(v)
         publish(u)
@@ -199,6 +243,7 @@ class FailureInjector(Node):
             for code in fired:
                 self._publish_event(code, k)
             self._publish_failure_state()
+        self.ckpt.maybe()
 
     def _joint_state(self, msg) -> None:
         """ros2_control: the newest joint state's step is the layer's time."""
@@ -209,7 +254,7 @@ class FailureInjector(Node):
 
     def _command_array(self, msg) -> None:
         """ros2_control: a command without a step; its step is the newest joint state's."""
-        if self.error:
+        if not self.active or self.error:
             return
         v = finite_vector(msg.data, self.N)
         if v is None:
@@ -260,6 +305,24 @@ class FailureInjector(Node):
                       f't = {ev.start_time:g} s ({src})')
         self.event_pub.publish(ev)
         self.get_logger().info(ev.message)
+
+    def _parts(self):
+        return {'actuators': self.layer.get_state(),
+                'injector': {'next_event_id': self.next_event_id,
+                             'event_ids': dict(self.event_ids),
+                             'next_sensor_id': self.next_sensor_id}}
+
+    def _restore(self, parts) -> None:
+        self.layer.set_state(parts['actuators'])
+        own = parts['injector']
+        self.next_event_id = int(own['next_event_id'])
+        self.event_ids = {int(e): int(i) for e, i in own['event_ids'].items()}
+        self.next_sensor_id = int(own['next_sensor_id'])
+
+    def on_shutdown(self) -> None:
+        """A clean exit: the last checkpoint (none from a standby that never took over)."""
+        if self.active:
+            self.ckpt.final()
 
     def _new_id(self, e: int) -> int:
         self.event_ids[e] = self.next_event_id

@@ -40,11 +40,13 @@ from ..core.rng import Bernoulli
 from ..core.sensors import SensorSpec
 from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
+from ..params import ParamsError
 from ..systems import system_of
 from . import ros2_control as r2c
 from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
                      events_qos, finite_vector, float_array, graph_parameters, run_node,
                      scenario_from_parameters, stamp_from_ns, wall)
+from .checkpoint import Checkpointer
 from .driver import READY, StepSync
 from .intra import create_publisher, create_subscription
 
@@ -110,6 +112,14 @@ class PlantSim(Node):
                                       f'{self.get_fully_qualified_name()}>')
         self.sensors = self.system.sensors(self.scn)
         self.sensor_ids = {e: e + 1 for e in range(self.sensors.n_ev)}
+        if self.g['graph.resume']:
+            raise ParamsError(f'<parameters of {self.get_fully_qualified_name()}>',
+                              'graph.resume', "false for plant_sim: the plant is the run's "
+                              'clock and holds the true state, so a run whose plant died is '
+                              'started again (its checkpoints stay in the bag)', True)
+        self.ckpt = Checkpointer(self, self.g, self.dt_ns, lambda: {
+            'plant': self.plant.get_state(), 'sensors': self.sensors.get_state(),
+            'plant_sim': {'sensor_ids': dict(self.sensor_ids)}}, None, lambda: self.plant.k)
         self._meas: Optional[MeasuredState] = None
         self.meas_pub = create_publisher(self, MeasuredState, 'sensors/measured', qos)
         self.pub = create_publisher(self, PlantState, 'plant/state', qos)
@@ -272,6 +282,7 @@ class PlantSim(Node):
 
     def _advance(self, u: np.ndarray) -> None:
         st = self.plant.step(u)
+        self.ckpt.maybe()
         if st != PLANT_OK:
             self._finish(PlantState.STATUS_DIVERGED, self.plant.status_text(st))
             return
@@ -409,7 +420,8 @@ class PlantSim(Node):
         self._advance(u)
 
     def on_shutdown(self) -> None:
-        """Write realtime timing data for the report."""
+        """The last checkpoint; write realtime timing data for the report."""
+        self.ckpt.final()
         path = self.g['graph.timing_file']
         if path and self.mode == 'realtime':
             lat = np.asarray(self.latency)

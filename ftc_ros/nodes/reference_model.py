@@ -15,9 +15,10 @@ from ftc_msgs.msg import PlantState, ReferenceState
 from rclpy.node import Node
 
 from ..systems import system_of
-from .common import (Diagnostics, StartGate, control_qos, create_timer, float_array,
+from .common import (Diagnostics, ReadyReporter, StartGate, control_qos, create_timer, float_array,
                      graph_parameters, run_node, scenario_from_parameters, stamp_from_ns,
                      wall)
+from .checkpoint import Checkpointer, Standby, standby_subscription
 from .intra import create_publisher, create_subscription
 
 #: realtime: the most steps published ahead of the wall clock (see the module docstring)
@@ -47,14 +48,39 @@ class ReferenceModelNode(Node):
         self.diag = Diagnostics(self)
         self.plant_k = 0
         self.recent = {}
+        self.ckpt = Checkpointer(self, self.g, self.scn.dt_ns,
+                                 lambda: {'reference': self.ref.get_state()},
+                                 lambda parts: self.ref.set_state(parts['reference']),
+                                 lambda: self.ref.k)
+        #: resumed from a checkpoint: the plant's next state says where the run is now
+        self.resync = False
+        #: a standby (graph.standby) publishes nothing until it takes over
+        self.standby = None
+        self.active = True
+        if self.g['graph.standby']:
+            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
+            self.active = False
+        elif self.g['graph.resume']:
+            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
+            self.resync = True
         if self.mode == 'lockstep':
             # lockstep paces the window on the plant's step; realtime runs on the timer alone
             # (following every state there cost the plant a delivery and this node a wake-up
             # per step for nothing)
-            create_subscription(self, PlantState, 'plant/state', self._plant, qos)
-        self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
-        if not self.g['graph.wait_for_start']:
-            self.gate.start_soon(self)
+            standby_subscription(self, self.standby, PlantState, 'plant/state', self._plant,
+                                 qos)
+        if self.standby is not None and self.g['graph.wait_for_start']:
+            self.ready = ReadyReporter(self, self.get_name(), standby=True)
+        if self.standby is None:
+            self.gate = StartGate(self, self.g['graph.wait_for_start'], self._start)
+            if not self.g['graph.wait_for_start'] or self.resync:
+                self.gate.start_soon(self)      # resumed: the run has started long ago
+
+    def _take_over(self) -> None:
+        """Standby: the checkpoint is restored; from now on this is the reference model."""
+        self.active = True
+        self.resync = True
+        self._start()
 
     def _publish_next(self) -> None:
         k = self.ref.k
@@ -69,20 +95,61 @@ class ReferenceModelNode(Node):
         self.pub.publish(msg)
         self.recent[k] = msg
         self.recent.pop(k - 4 * self.g['graph.reference_window'] - 10, None)
+        self.ckpt.maybe()
+
+    def _catch_up(self, k: int) -> None:
+        """Resumed: step the role, unpublished, to step k of the plant.
+
+        The reference is a function of time alone, so the steps the node missed
+        while it was down are computed again (the same values an uninterrupted
+        run has); those the controller needed meanwhile it held (zero-order hold).
+        """
+        gap = max(0, int(k) - self.ref.k)
+        while self.ref.k < k:
+            self.ref.step()
+        self.resync = False
+        self.get_logger().info(f'resumed at plant step {k}: {gap} steps after the checkpoint')
 
     def _fill(self) -> None:
         while self.ref.k <= self.plant_k + self.g['graph.reference_window']:
             self._publish_next()
 
     def _start(self) -> None:
+        start = self.g['graph.start_time'] or (self.standby.start_time if self.standby else 0)
         if self.mode == 'lockstep':
             self._fill()
+        elif self.resync and start > 0:
+            # realtime, resumed, told when the run started (on this host's monotonic clock)
+            self._place(int((wall() - start) / self.scn.dt))
+        elif self.resync:
+            # realtime, resumed: placed on the plant's clock by its next state
+            self._first = create_subscription(self, PlantState, 'plant/state',
+                                              self._resumed_at, control_qos(self.mode))
         else:
             self.t_start = wall()
             self._ahead()
             # half a period off the plant's ticks (k dt), so the two do not wake together
             self._lead = create_timer(self, 0.5 * self.scn.dt, self._begin_periodic)
         create_timer(self, 1.0, lambda: self.diag.publish(0, 'ok', {'step': self.ref.k}))
+
+    def _resumed_at(self, msg: PlantState) -> None:
+        """Realtime, resumed: plant state k was sent at about k dt on the run's clock."""
+        if not self.resync:
+            return
+        self.destroy_subscription(self._first)
+        self._place(msg.step)
+
+    def _place(self, k: int) -> None:
+        """Realtime, resumed: step k is now; publish ahead of it from here on."""
+        self._catch_up(k)
+        self.t_start = wall() - k * self.scn.dt
+        self._ahead()
+        create_timer(self, 0.5 * self.window * self.scn.dt, self._ahead)
+
+    def on_shutdown(self) -> None:
+        """A clean exit: the last checkpoint (none from a standby that never took over)."""
+        if self.active:
+            self.ckpt.final()
 
     def _ahead(self) -> None:
         """Realtime: publish up to W steps ahead of the wall clock's step."""
@@ -96,8 +163,11 @@ class ReferenceModelNode(Node):
         create_timer(self, 0.5 * self.window * self.scn.dt, self._ahead)
 
     def _plant(self, msg: PlantState) -> None:
-        if self.mode != 'lockstep' or not self.gate.started:
+        if not self.active or self.mode != 'lockstep' or \
+                (self.standby is None and not self.gate.started):
             return
+        if self.resync:
+            self._catch_up(msg.step)
         if msg.step > self.plant_k:
             self.plant_k = msg.step
             self._fill()

@@ -420,6 +420,16 @@ class ArmsControllerRole(StateArrays):
         """
         self.c.advance_to(k)
 
+    def resume_to(self, k: int) -> None:
+        """After a restart from a checkpoint: make k the next step, the estimates kept.
+
+        No signal was measured while the node was down, so nothing is caught up
+        (:meth:`set_step` would adapt over the gap with step k's signals): theta,
+        rho and K stay as the checkpoint has them.
+        """
+        self.c.advance_to(k)
+        self.c.pending = 0
+
     def estimate_norms(self) -> np.ndarray:
         """||theta_j||, ||rho_j||, ||K_j|| per actuator (empty for computed torque)."""
         if self.c.kind_id != KIND_ADAPTIVE:

@@ -120,6 +120,23 @@ class KamaliControllerRole(StateArrays):
         """
         self.c.advance_to(k)
 
+    def resume_to(self, k: int) -> None:
+        """After a restart from a checkpoint: make k the next step, the estimates kept.
+
+        The node was down from the checkpoint's step to k: no error was measured
+        meanwhile, so theta and the robust integral stay as the checkpoint has them
+        (no adaptation on data that never came). The filters H_M(s)[v_o], H_M(s)[y]
+        are advanced over the gap exactly as :meth:`set_step` does, with the
+        checkpoint's v_o and y held (the plant's watchdog held the last applied
+        input, which may be a later command than the checkpoint's: the filters'
+        remaining error decays at Lambda(s)'s rate). docs/architecture.md,
+        "Checkpoints and respawn".
+        """
+        theta, integ = self.c.theta.copy(), self.c.integ.copy()
+        self.c.advance_to(k)
+        np.copyto(self.c.theta, theta)
+        np.copyto(self.c.integ, integ)
+
     def estimate_norms(self) -> np.ndarray:
         """Norms of the estimate groups (after the last step)."""
         self._theta_norms(self.c.theta, self.c.offs, self.c.integ, self._norms)
