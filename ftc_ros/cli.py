@@ -93,6 +93,34 @@ def _write_timings(timings: dict) -> None:
             json.dump(timings, fh)
 
 
+def _respawn_nodes(args):
+    """The --respawn node list (or an exit code after a usage error)."""
+    from .launch import RESPAWNABLE
+    if not args.respawn:
+        for given, flag in ((args.respawn_limit, 'limit'), (args.respawn_nodes, 'nodes')):
+            if given is not None:
+                print(f'ftc-ros run: --respawn-{flag}: needs --respawn', file=sys.stderr)
+                return EXIT_USAGE
+        return []
+    if args.mode == 'offline' or args.compose:
+        print('ftc-ros run: --respawn: expected --mode lockstep or realtime without --compose '
+              "(composed, a crash takes the plant, the run's clock, with it)", file=sys.stderr)
+        return EXIT_USAGE
+    if args.respawn_limit is not None and args.respawn_limit < 1:
+        print(f'ftc-ros run: --respawn-limit: expected at least 1, found {args.respawn_limit}',
+              file=sys.stderr)
+        return EXIT_USAGE
+    if args.respawn_nodes is None:
+        return list(RESPAWNABLE)
+    names = [n.strip() for n in args.respawn_nodes.split(',') if n.strip()]
+    bad = [n for n in names if n not in RESPAWNABLE]
+    if bad or not names:
+        print(f'ftc-ros run: --respawn-nodes: expected a comma-separated list of '
+              f'{", ".join(RESPAWNABLE)}, found {args.respawn_nodes!r}', file=sys.stderr)
+        return EXIT_USAGE
+    return names
+
+
 def cmd_run(args) -> int:
     """Run a scenario offline, or through the node graph (lockstep / realtime)."""
     if args.record_every != 1 and args.mode != 'offline':
@@ -109,6 +137,9 @@ def cmd_run(args) -> int:
         return EXIT_USAGE
     if (bad := check_foxglove_args(args, 'run')) is not None:
         return bad
+    respawn = _respawn_nodes(args)
+    if isinstance(respawn, int):
+        return respawn
     sets, graph_sets = _split_graph_sets(args.set)
     graph_params = None
     if graph_sets:
@@ -152,6 +183,8 @@ def cmd_run(args) -> int:
                             inject=args.inject_at, baselines=not args.no_baselines,
                             compose=args.compose, graph_params=graph_params,
                             bag_compression=args.bag_compression or 'none',
+                            respawn=respawn, **({'respawn_limit': args.respawn_limit}
+                                                if args.respawn_limit is not None else {}),
                             **foxglove_kwargs(args))
     from .report import summary_text
     print(summary_text(metrics))
@@ -295,6 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument('--compose', action='store_true',
                    help='graph modes: the five nodes in one process (graph_container), '
                         'messages between them in-process')
+    r.add_argument('--respawn', action='store_true',
+                   help='graph modes, five processes: restart a node that dies, from its last '
+                        'checkpoint (failure_injector, adaptive_controller, reference_model)')
+    r.add_argument('--respawn-nodes', metavar='A,B', default=None,
+                   help='--respawn: only these nodes (comma-separated)')
+    r.add_argument('--respawn-limit', type=int, default=None, metavar='N',
+                   help='--respawn: the most restarts of one node (default 5)')
     add_foxglove_args(r, "the run's topics (graph modes; served by the recorder)")
     r.set_defaults(func=cmd_run)
 

@@ -57,6 +57,15 @@ FIFO_PRIORITY = 10
 
 NODES = ['bag_recorder', 'plant_sim', 'failure_injector', 'adaptive_controller',
          'reference_model']
+#: the nodes ``respawn`` restarts: plant_sim is the run's clock and holds the true state (a
+#: run whose plant died is started again), bag_recorder holds the bag open
+RESPAWNABLE = ('failure_injector', 'adaptive_controller', 'reference_model')
+#: respawn back-off: the n-th restart of a node (n = 0, 1, ...) waits
+#: min(RESPAWN_BACKOFF_S * 2**n, RESPAWN_BACKOFF_MAX_S) after its death was seen
+RESPAWN_BACKOFF_S = 0.1
+RESPAWN_BACKOFF_MAX_S = 5.0
+#: the most restarts of one node in one run (``respawn_limit``)
+RESPAWN_LIMIT = 5
 #: the executable that runs several nodes in one process (``--compose``)
 CONTAINER = 'graph_container'
 
@@ -130,6 +139,9 @@ class Graph:
                  compose: bool = False, graph_params: Optional[Dict[str, object]] = None):
         self.procs: Dict[str, subprocess.Popen] = {}
         self.logs: Dict[str, Path] = {}
+        self.args: Dict[str, List[str]] = {}
+        self.out = out
+        self.zygote = None
         #: node name -> the process it runs in (a process of its own, or the container)
         self.proc_of: Dict[str, str] = {}
         self.env = graph_env(domain_id)
@@ -167,16 +179,52 @@ class Graph:
                 args += extra.get(name, [])
                 self._start(name, args, out)
                 self.proc_of[name] = name
-        # written whole, then renamed: a reader never sees a half-written file
-        tmp = out / 'pids.json.tmp'
-        tmp.write_text(json.dumps({n: self.procs[p].pid for n, p in self.proc_of.items()}))
-        os.replace(tmp, out / 'pids.json')
+        self._write_pids()
 
-    def _start(self, name: str, args: List[str], out: Path) -> None:
+    def _start(self, name: str, args: List[str], out: Path, append: bool = False) -> None:
         log = out / 'logs' / f'{name}.log'
         self.logs[name] = log
-        self.procs[name] = subprocess.Popen(args, env=self.env, stdout=open(log, 'w'),
-                                            stderr=subprocess.STDOUT, start_new_session=True)
+        self.args[name] = list(args)
+        with open(log, 'a' if append else 'w') as fh:
+            self.procs[name] = subprocess.Popen(args, env=self.env, stdout=fh,
+                                                stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+
+    def _write_pids(self) -> None:
+        # written whole, then renamed: a reader never sees a half-written file
+        tmp = self.out / 'pids.json.tmp'
+        tmp.write_text(json.dumps({n: self.procs[p].pid for n, p in self.proc_of.items()}))
+        os.replace(tmp, self.out / 'pids.json')
+
+    def restart(self, name: str, extra: Sequence[str] = ()) -> None:
+        """Start a node that died again, with its first arguments and ``extra`` ones.
+
+        Only a node in a process of its own (not composed); its log goes on in the
+        same file after a marker line.
+        """
+        if self.proc_of.get(name) != name:
+            raise GraphError(f'{name}: only a node in a process of its own is restarted')
+        first = list(self.args[name])
+        args = first + list(extra)
+        how = 'forked by the zygote' if self.zygote is not None else 'a new process'
+        with open(self.logs[name], 'a') as fh:
+            fh.write(f'\n--- ftc-ros run: restarting {name} {" ".join(extra)} ({how}) ---\n')
+        if self.zygote is not None:
+            self.procs[name] = self.zygote.start(name, args, self.logs[name])
+        else:
+            self._start(name, args, self.out, append=True)
+        self.args[name] = first             # the next restart adds its own extra ones
+        self._write_pids()
+
+    def adopt(self, name: str, proc) -> None:
+        """A standby process now runs node ``name`` (:mod:`ftc_ros.respawn`)."""
+        self.procs[name] = proc
+        self._write_pids()
+
+    def start_zygote(self, params_file: Path) -> None:
+        """Start the warm process restarts are forked from (:mod:`ftc_ros.zygote`)."""
+        from .zygote import Zygote
+        self.zygote = Zygote(params_file, self.env, self.out / 'logs' / 'zygote.log')
 
     def proc(self, node: str) -> subprocess.Popen:
         """The process a node runs in."""
@@ -235,6 +283,8 @@ class Graph:
         others = [p for p in self.procs if p != rec]
         self._stop_group(others, signal.SIGINT, timeout, codes)
         self._stop_group([rec], signal.SIGTERM, timeout + 30.0, codes)
+        if self.zygote is not None:
+            self.zygote.close()
         return codes
 
     def _stop_group(self, names, sig, timeout: float, codes: Dict[str, int]) -> None:
@@ -317,7 +367,7 @@ def _override_text(value) -> str:
 
 
 #: graph keys run_graph sets itself
-_OWN_GRAPH_KEYS = ('graph.mode', 'graph.wait_for_start', 'graph.timing_file')
+_OWN_GRAPH_KEYS = ('graph.mode', 'graph.wait_for_start', 'graph.timing_file', 'graph.resume')
 
 
 def graph_overrides(sets: Sequence[str], mode: str) -> Dict[str, object]:
@@ -343,7 +393,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
               wall_limit: Optional[float] = None, priority: Optional[str] = None,
               compose: bool = False, graph_params: Optional[Dict[str, object]] = None,
               foxglove: Optional[str] = None, foxglove_rate: float = 50.0,
-              foxglove_allow_remote: bool = False, bag_compression: str = 'none') -> dict:
+              foxglove_allow_remote: bool = False, bag_compression: str = 'none',
+              respawn=False, respawn_limit: int = RESPAWN_LIMIT) -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report.
 
     ``compose``: the five nodes in one process (``graph_container``), messages
@@ -352,8 +403,23 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     ``[HOST:]PORT`` of the live view the recorder serves (:mod:`ftc_ros.foxglove`;
     its address is written to out/foxglove.json), at most ``foxglove_rate``
     messages a second per topic. ``bag_compression``: the recorder's
-    ``bag.compression`` (``none`` or ``zstd``).
+    ``bag.compression`` (``none`` or ``zstd``). ``respawn``: True (every node of
+    RESPAWNABLE) or the names of the nodes to restart when they die, from their
+    last checkpoint, at most ``respawn_limit`` times each (:mod:`ftc_ros.respawn`;
+    five processes only: composed, a crash takes the plant with it).
     """
+    respawn = list(RESPAWNABLE) if respawn is True else list(respawn or [])
+    for name in respawn:
+        if name not in RESPAWNABLE:
+            raise GraphError(f'respawn: {name!r} is not restarted (allowed: '
+                             f'{", ".join(RESPAWNABLE)}; plant_sim is the run\'s clock, '
+                             f'bag_recorder holds the bag)')
+    if respawn and compose:
+        raise GraphError('--respawn needs the five-process graph: composed, the nodes share '
+                         "one process, so a crash ends the plant (the run's clock) too, and "
+                         'a plant does not resume; run without --compose')
+    if int(respawn_limit) < 1:
+        raise GraphError(f'respawn_limit: expected at least 1 restart, found {respawn_limit}')
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from ftc_msgs.msg import PlantState
@@ -413,7 +479,27 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     state = {'ready': set(), 'last': None, 'end': None, 'ctrl_error': ''}
-    node.create_subscription(String, '/ftc/ready', lambda m: state['ready'].add(m.data),
+    respawner = None
+    t_matched = None
+
+    def sim_now() -> float:
+        if mode == 'realtime':      # the plant's clock runs with the wall clock from the start
+            return time.monotonic() - t_matched if t_matched is not None else 0.0
+        return (state['last'] or 0) * scn.dt
+
+    if respawn:
+        from .respawn import Respawner
+        graph.start_zygote(params_file)     # warms up while the nodes start
+        respawner = Respawner(node, graph, respawn, scn.dt_ns, sim_now, respawn_limit,
+                              RESPAWN_BACKOFF_S, RESPAWN_BACKOFF_MAX_S)
+        respawner.start_standbys()          # they come up with the nodes
+
+    def on_ready(msg) -> None:
+        state['ready'].add(msg.data)
+        if respawner is not None:
+            respawner.on_ready(msg.data)
+
+    node.create_subscription(String, '/ftc/ready', on_ready,
                              QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE,
                                         durability=latched_qos().durability))
     start_pub = node.create_publisher(String, '/ftc/start', latched_qos())
@@ -450,7 +536,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     bar = None
     try:
         deadline = time.monotonic() + STARTUP_TIMEOUT_S
-        while len(state['ready']) < len(NODES):
+        while not set(NODES) <= state['ready']:
             ex.spin_once(timeout_sec=0.05)
             dead = graph.dead()
             if dead:
@@ -459,6 +545,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 waiting = sorted(set(NODES) - state['ready'])
                 raise GraphError(f'nodes not matched after {STARTUP_TIMEOUT_S:.0f} s; not ready: '
                                  f'{", ".join(waiting)}; ready: {sorted(state["ready"])}')
+        if respawner is not None:
+            waited = respawner.wait_standbys(lambda: ex.spin_once(timeout_sec=0.05),
+                                             state['ready'], STARTUP_TIMEOUT_S)
+            print(f'respawn: standbys of {", ".join(respawner.standbys)} up '
+                  f'({waited:.1f} s after the nodes)', flush=True)
         if foxglove and (out / 'foxglove.json').exists():     # the recorder wrote it
             live_info = json.loads((out / 'foxglove.json').read_text())
             print(f'foxglove: serving on {live_info["url"]} (bag_recorder)', flush=True)
@@ -466,6 +557,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
             prio_done = graph.raise_priority(priority)
         t_matched = time.monotonic()
         start_pub.publish(String(data='start'))
+        if respawner is not None:
+            respawner.started(t_matched)
         client = node.create_client(InjectFailure, '/failure_injector/inject')
         for prefix, f in moved:
             if not client.wait_for_service(timeout_sec=10.0):
@@ -489,7 +582,15 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
             poll()
             if state['last'] is not None:
                 bar.update(state['last'])
-            dead = [d for d in graph.dead() if d not in tolerated]
+            if respawner is not None:
+                respawner.poll()
+                for d in respawner.failed:
+                    if d not in tolerated:
+                        tolerated.add(d)
+                        message = message or f'{d} died more often than respawn allows ' \
+                                             f'({respawn_limit} restarts); watchdogs engaged'
+            dead = [d for d in graph.dead() if d not in tolerated and
+                    (respawner is None or d not in respawner.names)]
             if mode == 'realtime':
                 # realtime: the plant and the injector run on (watchdogs) when another dies
                 for d in dead:
@@ -532,9 +633,15 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     finally:
         if bar is not None:
             bar.close()
+        if respawner is not None:
+            respawner.close()
         codes = graph.stop()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+        # the Fast DDS shared-memory files of processes that were killed (a crash, a test's
+        # SIGKILL) stay behind: remove every file of a dead process (ftc_ros.shm)
+        from .shm import clean_stale_fastdds
+        shm_cleaned = clean_stale_fastdds()
     wall_total = time.monotonic() - t_wall0
     res = result_from_bag(out / 'bag', scn, mode)
     res.status = status if status != STATUS_OK else res.status
@@ -552,7 +659,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 'exit_codes': codes,
                 'wall_s_total': wall_total, 'wall_s_run': t_run,
                 'steps': int(res.steps), 'steps_per_s': res.steps / max(t_run, 1e-9),
-                'injected_by_service': injected}
+                'injected_by_service': injected, 'shm_files_removed': len(shm_cleaned)}
+    if respawner is not None:
+        run_info['respawn'] = {'nodes': respawner.names, 'limit': int(respawn_limit),
+                               'backoff_s': [respawner.delay(n) for n in range(respawn_limit)],
+                               'restarts': respawner.records}
     if priority:
         run_info['priority'] = {'how': priority, 'nodes': prio_done}
     if foxglove:
