@@ -62,6 +62,8 @@ FIGURES = ('outputs.png', 'error.png', 'states.png', 'inputs.png', 'estimates.pn
 
 _DPI = 110
 _FAIL_COLOR = '0.35'
+#: node outages of a respawned run (died .. restarted), shaded on every time axis
+_NODE_COLOR = '#8e44ad'
 _DIVERGED_COLOR = 'red'
 _MAIN_COLOR = 'C0'
 _MODEL_COLOR = 'C1'
@@ -514,6 +516,8 @@ def compute_metrics(result: RunResult, thresholds: Mapping[str, object] | None =
         'all_finite': bad is None,
     }
     m['failures'] = _failure_metrics(result, en, thr)
+    if getattr(result, 'node_events', None):
+        m['node_events'] = list(result.node_events)
 
     # max ||e|| over the final window (50 s, or the final half if the run is shorter)
     window = min(float(th['last_window']), 0.5 * duration) if k else 0.0
@@ -595,12 +599,28 @@ def _failure_groups(result: RunResult) -> list[tuple[float, str]]:
     return [(tf, '\n'.join(labels)) for tf, labels in groups]
 
 
+def node_outages(result: RunResult) -> list[tuple[float, float, str]]:
+    """(died, back, node) of each node outage of a respawned run (back: the run's end if never)."""
+    t_end = float(result.t[-1]) if result.steps else 0.0
+    out, down = [], {}
+    for ev in getattr(result, 'node_events', None) or []:
+        if ev['event'] == 'died':
+            down.setdefault(ev['node'], ev['t'])
+        elif ev['event'] == 'restarted' and ev['node'] in down:
+            out.append((down.pop(ev['node']), ev['t'], ev['node']))
+    out += [(t0, t_end, name) for name, t0 in down.items()]
+    return sorted(out)
+
+
 def _mark_time_axis(ax, result: RunResult, t_div: float | None, *, labels: bool,
                     span: tuple[float, float]) -> None:
     """Dotted failure lines, the red divergence line and (``labels``) their labels on top."""
     marks = [(tf, text, '0.15') for tf, text in _failure_groups(result)]
     for tf, _, _ in marks:
         ax.axvline(tf, color=_FAIL_COLOR, ls=':', lw=1.2, zorder=1)
+    for t_died, t_back, name in node_outages(result):
+        ax.axvspan(t_died, t_back, color=_NODE_COLOR, alpha=0.13, lw=0, zorder=0)
+        marks.append((t_died, f'{name} down', _NODE_COLOR))
     if t_div is not None:
         ax.axvline(t_div, color=_DIVERGED_COLOR, lw=1.6, zorder=6)
         marks.append((t_div, 'diverged', _DIVERGED_COLOR))
@@ -1316,6 +1336,8 @@ def summary_text(metrics: Mapping[str, object]) -> str:
                      f"max {_fmt_num(timing.get('latency_max_ms'), 3)} ms; "
                      f"missed {timing.get('missed_periods', 0)} periods; "
                      f"{timing.get('watchdog_events', 0)} watchdog events")
+    for ev in m.get('node_events') or []:
+        lines.append(f"  node: {ev['message']} (t = {_fmt_num(ev['t'], 4)} s)")
     for name, b in (m.get('baselines') or {}).items():
         lines.append(f"  baseline {(b.get('verdict') or {}).get('summary', name)}")
     return '\n'.join(lines)

@@ -88,6 +88,23 @@ def _names(candidates: Sequence[Any], width: int, prefix: str, k_steps: int) -> 
     return [f'{prefix}{j + 1}' for j in range(width)]
 
 
+def _split_node_events(events: list) -> tuple:
+    """(fault events, node events as dicts): FailureEvents with target node are the launcher's."""
+    from ftc_ros.core.codes import NODE_EVENT_NAMES, TARGET_NODE
+    faults, nodes = [], []
+    for ev in events:
+        if int(getattr(ev, 'target', 0)) == TARGET_NODE:
+            nodes.append({'t': float(ev.start_time), 'step': int(getattr(ev, 'step', 0)),
+                          'node': str(ev.node),
+                          'event': NODE_EVENT_NAMES.get(int(ev.node_event),
+                                                        str(ev.node_event)),
+                          'value': float(ev.value), 'value2': float(ev.value2),
+                          'message': str(ev.message)})
+        else:
+            faults.append(ev)
+    return faults, sorted(nodes, key=lambda d: d['t'])
+
+
 def _failure(ev: Any, step: int) -> Any:
     """A FailureRecord of a FailureEvent.
 
@@ -165,10 +182,13 @@ def result_from_bag(path: os.PathLike | str, scn: Any = None, mode: str | None =
     if 'plant/state' not in cols:
         raise BagError(f'{p}: no plant/state messages: not a run bag')
     events = cols.pop('failures/events', None)
-    events = events[2] if events else []
+    events, node_events = _split_node_events(events[2] if events else [])
     if mode in GRAPH_MODES:
-        return _graph_result(p, cols, events, scn, str(mode), series)
-    return _offline_result(p, cols, events, scn, series)
+        res = _graph_result(p, cols, events, scn, str(mode), series)
+    else:
+        res = _offline_result(p, cols, events, scn, series)
+    res.node_events = node_events
+    return res
 
 
 def read_result(path: os.PathLike | str) -> Any:

@@ -74,6 +74,9 @@ class RunResult:
     sensor_names: List[str] = field(default_factory=list)
     measured: Optional[np.ndarray] = None
     measured_valid: Optional[np.ndarray] = None
+    #: node events of the graph (``ftc-ros run --respawn``): dicts with t, step, node,
+    #: event ('died', 'restarted', 'gave up'), value, value2 (seconds down) and message
+    node_events: List[dict] = field(default_factory=list)
 
     @property
     def has_sensor_faults(self) -> bool:
