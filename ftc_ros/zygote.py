@@ -84,8 +84,9 @@ def _child(name: str, argv: List[str], log: str) -> None:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(sig, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        from .nodes.checkpoint import ask_takeover
-        signal.signal(signal.SIGUSR1, ask_takeover)    # a takeover asked before Standby exists
+        # a standby's takeover request waits, pending, for its sigwait thread (nodes/
+        # checkpoint.py, Standby); blocked before any thread exists, so no thread takes it
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGUSR1})
         sys.argv = list(argv)
         code = int(importlib.import_module(MODULES[name]).main(list(argv)) or 0)
     except SystemExit as exc:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from collections import deque
 from typing import Callable, Dict, Optional
@@ -182,17 +183,11 @@ class Checkpointer:
 #: how often a standby looks whether it was told to take over (s)
 TAKEOVER_POLL_S = 0.01
 
-
 _TAKEOVER_ASKED = [False]
 
 
 def ask_takeover(signum=None, frame=None) -> None:  # noqa: ARG001 - signal handler signature
-    """SIGUSR1's handler in a standby: note the request (the poll timer acts on it).
-
-    The zygote installs it in every child right after fork, so a request that comes
-    while the standby is still being built is kept, not fatal (SIGUSR1's default
-    action ends the process).
-    """
+    """Note a takeover request (SIGUSR1's handler, or the sigwait thread); a timer acts on it."""
     _TAKEOVER_ASKED[0] = True
 
 
@@ -204,10 +199,16 @@ class Standby:
     Its endpoints are discovered long before it is needed, which a process started
     after a crash is not (DDS discovery of a new participant took 0.1-3 s here).
     The launcher writes the dead node's last checkpoint to graph.resume_from and sends
-    SIGUSR1; within TAKEOVER_POLL_S (plus the executor's wait) the standby restores it,
-    publishes it as its ``resumed`` checkpoint (the launcher's sign that it is back)
-    and calls ``on_takeover``. Until then the node drops what it receives (its
-    callbacks check :attr:`active`) and publishes nothing.
+    SIGUSR1; the standby restores it, publishes it as its ``resumed`` checkpoint (the
+    launcher's sign that it is back) and calls ``on_takeover``. Until then the node
+    drops what it receives (its callbacks check :attr:`active`) and publishes nothing.
+
+    The zygote blocks SIGUSR1 in its children before any thread exists, so a request
+    that comes while the standby is still being built stays pending until a thread
+    of the standby takes it (``sigwait``); started by hand (SIGUSR1 not blocked), a
+    handler does. Either notes the request, and a timer looks every TAKEOVER_POLL_S
+    (the EventsExecutor has no guard conditions to wake it; the timer costs well
+    under 1 % of a core).
     """
 
     def __init__(self, node: Node, ckpt: Checkpointer, g: Dict[str, object],
@@ -223,9 +224,33 @@ class Standby:
         self.start_time = 0.0
         #: topic -> (type, the raw messages kept while dormant: standby_subscription's keep)
         self.held: Dict[str, tuple] = {}
-        signal.signal(signal.SIGUSR1, ask_takeover)
+        #: subscriptions out of the executor's sight while dormant (standby_subscription)
+        self.parked: list = []
+        if signal.SIGUSR1 in signal.pthread_sigmask(signal.SIG_BLOCK, []):
+            threading.Thread(target=self._wait_signal, name='standby-sigwait',
+                             daemon=True).start()
+        else:
+            signal.signal(signal.SIGUSR1, ask_takeover)
         from .common import create_timer
         self.timer = create_timer(node, TAKEOVER_POLL_S, self._poll)
+
+    @staticmethod
+    def _wait_signal() -> None:
+        signal.sigwait({signal.SIGUSR1})
+        ask_takeover()
+
+    def park(self, sub) -> None:
+        """Take ``sub`` out of the executor's sight until the takeover (standby_subscription)."""
+        self.node._subscriptions.remove(sub)    # rclpy's list (no public way to pause one)
+        self.parked.append(sub)
+        self.node._wake_executor()
+
+    def unpark(self) -> None:
+        """Put the parked subscriptions back (the takeover; also before the node's destroy)."""
+        if self.parked:
+            self.node._subscriptions.extend(self.parked)
+            self.parked = []
+            self.node._wake_executor()
 
     def kept(self, topic: str) -> list:
         """The messages kept on ``topic`` while dormant, oldest first (emptied)."""
@@ -248,25 +273,39 @@ class Standby:
         self.active = True
         self.node.get_logger().info('standby: taking over')
         self.on_takeover()
+        self.unpark()
 
 
 def standby_subscription(node: Node, standby: Optional['Standby'], msg_type, topic: str,
                          callback: Callable, qos, keep: int = 0):
-    """A subscription of ``node``; a standby's takes raw bytes and drops them until it is active.
+    """A subscription of ``node``; a standby's is matched from its start but costs nothing.
 
     A standby is subscribed from its start, so its readers are matched long before a
     takeover (a reader made at the takeover took 0.1-0.6 s to match here, time the
-    plant runs on a held input); but each message woke it to be deserialised and
+    plant runs on a held input). But each message woke it to be deserialised and
     dropped: 0.15-0.2 of a core for the controller's 200 Hz state, enough to make the
-    2-core realtime graph miss periods. Taking the CDR bytes costs a fraction of that;
-    once active, a message is deserialised as rclpy would. With ``keep`` the standby
-    holds the newest ``keep`` messages while it is dormant (:meth:`Standby.kept`).
+    2-core realtime graph miss periods. So:
+
+    * a bounded-history subscription (KEEP_LAST: realtime's) is **parked**: taken out
+      of the node's subscriptions, so the executor does not wait on it (the
+      EventsExecutor unregisters its callback) while the DDS reader stays matched and
+      keeps the newest ``depth`` messages; at the takeover it is put back and the
+      executor delivers what the reader holds (the references sent ahead, the newest
+      state), then the rest as it comes;
+    * a KEEP_ALL one (lockstep's: parked, its reader would fill and stall a reliable
+      writer) takes raw bytes and drops them until the node is active; with ``keep``
+      the standby holds the newest ``keep`` messages meanwhile (:meth:`Standby.kept`).
     """
+    from rclpy.qos import HistoryPolicy
+
     from .intra import create_subscription
     if standby is None:
         return create_subscription(node, msg_type, topic, callback, qos)
+    if qos.history == HistoryPolicy.KEEP_LAST:
+        sub = node.create_subscription(msg_type, topic, callback, qos)
+        standby.park(sub)
+        return sub
     from rclpy.serialization import deserialize_message
-
     held = standby.held.setdefault(topic, (msg_type, deque(maxlen=max(1, keep))))[1]
 
     def raw(data: bytes) -> None:
@@ -275,4 +314,3 @@ def standby_subscription(node: Node, standby: Optional['Standby'], msg_type, top
         elif keep:
             held.append(data)
     return node.create_subscription(msg_type, topic, raw, qos, raw=True)
-

@@ -400,7 +400,11 @@ READY_NEEDS_REALTIME = {
 def _matched(node: Node, topic: str, kind: str) -> int:
     name = topic if topic.startswith('/') else node.resolve_topic_name(topic)
     total = 0
-    for ent in (node.publishers if kind == 'pub' else node.subscriptions):
+    ents = list(node.publishers if kind == 'pub' else node.subscriptions)
+    standby = getattr(node, 'standby', None)
+    if kind == 'sub' and standby is not None:
+        ents += standby.parked          # a standby's parked subscriptions (nodes/checkpoint)
+    for ent in ents:
         if ent.topic_name == name:
             total += ent.get_subscription_count() if kind == 'pub' else \
                 ent.get_publisher_count()
@@ -640,6 +644,8 @@ def _clean_up(nodes: Sequence[Node]) -> None:
         try:
             if hasattr(node, 'on_shutdown'):
                 node.on_shutdown()
+            if getattr(node, 'standby', None) is not None:
+                node.standby.unpark()       # so destroy_node destroys them too
             flush_publishers(node)
             node.destroy_node()
         except (Exception, KeyboardInterrupt):  # noqa: BLE001 - shutting down anyway
