@@ -487,7 +487,10 @@ def test_lockstep_bag_readers_replay_round_trip_and_reports(tmp_path, domain_id,
     assert rec['mode'] == 'lockstep' and rec['finalized'] and rec['missing_steps'] == 0
     assert rec['steps']['/plant/state']['first_step'] == 0
     assert rec['steps']['/plant/state']['last_step'] == 300
-    assert counts['/actuators/command'] == 300
+    # one command per step (a plant that waited graph.resend_timeout on a loaded machine
+    # resends its state and gets the same command again: a repeat, not a new step)
+    cmd_steps = [m.step for _, _, m in bag.read_messages(first, ['/actuators/command'])]
+    assert sorted(set(cmd_steps)) == list(range(300)) and counts['/actuators/command'] >= 300
     for topic, n in rec['messages'].items():        # what the recorder took is in the file
         assert counts.get(topic, 0) == n, topic
     # lockstep: every log time is simulated time (the wall-stamped diagnostics included);
