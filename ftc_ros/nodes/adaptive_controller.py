@@ -36,7 +36,7 @@ from . import ros2_control as r2c
 from .common import (Diagnostics, ReadyReporter, check_graph_scenario, control_qos,
                      create_timer, finite_vector, float_array, graph_parameters, reference_qos,
                      run_node, scenario_from_parameters)
-from .checkpoint import Checkpointer, Standby, standby_subscription
+from .checkpoint import Checkpointer, standby_or_resume, standby_subscription
 from .driver import JUMP, READY, RESEND, WAIT, StepSync
 from .intra import create_publisher
 from .reference_model import realtime_window
@@ -78,17 +78,10 @@ class AdaptiveController(Node):
         self.hold = SensorHold(size[sensed]) if sensed else None
         self.ckpt = Checkpointer(self, self.g, self.scn.dt_ns, self._parts, self._restore,
                                  lambda: self.ctrl.k)
-        #: resumed from a checkpoint: the first state's step is reached by resume_to
-        self.resync = False
-        #: a standby (graph.standby) drops its input until it takes over
-        self.standby = None
-        self.active = True
-        if self.g['graph.standby']:
-            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
-            self.active = False
-        elif self.g['graph.resume']:
-            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
-            self.resync = True
+        #: resync: resumed, the first state's step is reached by resume_to; a standby
+        #: (graph.standby) drops its input until it takes over
+        self.standby, self.resync = standby_or_resume(self, self.ckpt, self.g, self._take_over)
+        self.active = self.standby is None
         if self.interface == 'ros2_control':
             from sensor_msgs.msg import JointState
             from std_msgs.msg import Float64MultiArray

@@ -276,6 +276,23 @@ class Standby:
         self.unpark()
 
 
+def standby_or_resume(node: Node, ckpt: Checkpointer, g: Dict[str, object],
+                      on_takeover: Callable[[], None]):
+    """How a checkpointed node starts: ``(standby, resync)``.
+
+    graph.standby: a dormant :class:`Standby` (``resync`` False: its takeover sets it);
+    graph.resume: the checkpoint restored now, before the node's other subscriptions
+    and timers exist, and ``resync`` True (the node's next input says where the run
+    is); neither: ``(None, False)``.
+    """
+    if g['graph.standby']:
+        return Standby(node, ckpt, g, on_takeover), False
+    if g['graph.resume']:
+        ckpt.resume(g['graph.resume_timeout'], g['graph.resume_from'])
+        return None, True
+    return None, False
+
+
 def standby_subscription(node: Node, standby: Optional['Standby'], msg_type, topic: str,
                          callback: Callable, qos, keep: int = 0):
     """A subscription of ``node``; a standby's is matched from its start but costs nothing.

@@ -56,7 +56,7 @@ from .common import (Diagnostics, ReadyReporter, StartGate, check_graph_scenario
                      create_timer, events_qos, exposure, finite_vector, float_array,
                      graph_parameters, latched_qos, run_node, scenario_from_parameters,
                      stamp_from_ns, wall)
-from .checkpoint import Checkpointer, Standby, standby_subscription
+from .checkpoint import Checkpointer, standby_or_resume, standby_subscription
 from .driver import JUMP, READY, RESEND, StepSync
 from .intra import create_publisher
 
@@ -84,18 +84,10 @@ class FailureInjector(Node):
         self.next_event_id = 1
         self.ckpt = Checkpointer(self, self.g, self.dt_ns, self._parts, self._restore,
                                  lambda: self.layer.k)
-        #: resumed from a checkpoint (before any subscription exists: the resume spins the
-        #: node): the first command's step is taken as it comes
-        self.resync = False
-        #: a standby (graph.standby) drops its input, serves nothing, until it takes over
-        self.standby = None
-        self.active = True
-        if self.g['graph.standby']:
-            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
-            self.active = False
-        elif self.g['graph.resume']:
-            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
-            self.resync = True
+        #: resync: resumed, the first command's step is taken as it comes; a standby
+        #: (graph.standby) drops its input, serves nothing, until it takes over
+        self.standby, self.resync = standby_or_resume(self, self.ckpt, self.g, self._take_over)
+        self.active = self.standby is None
         qos = control_qos(self.mode)
         self.interface = self.g['graph.interface']
         check_graph_scenario(self.g, self.scn, f'<parameters of '

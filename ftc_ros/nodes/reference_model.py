@@ -18,7 +18,7 @@ from ..systems import system_of
 from .common import (Diagnostics, ReadyReporter, StartGate, control_qos, create_timer, float_array,
                      graph_parameters, run_node, scenario_from_parameters, stamp_from_ns,
                      wall)
-from .checkpoint import Checkpointer, Standby, standby_subscription
+from .checkpoint import Checkpointer, standby_or_resume, standby_subscription
 from .intra import create_publisher, create_subscription
 
 #: realtime: the most steps published ahead of the wall clock (see the module docstring)
@@ -52,17 +52,10 @@ class ReferenceModelNode(Node):
                                  lambda: {'reference': self.ref.get_state()},
                                  lambda parts: self.ref.set_state(parts['reference']),
                                  lambda: self.ref.k)
-        #: resumed from a checkpoint: the plant's next state says where the run is now
-        self.resync = False
-        #: a standby (graph.standby) publishes nothing until it takes over
-        self.standby = None
-        self.active = True
-        if self.g['graph.standby']:
-            self.standby = Standby(self, self.ckpt, self.g, self._take_over)
-            self.active = False
-        elif self.g['graph.resume']:
-            self.ckpt.resume(self.g['graph.resume_timeout'], self.g['graph.resume_from'])
-            self.resync = True
+        #: resync: resumed, the plant's next state (or the run's start time) says where
+        #: the run is; a standby (graph.standby) publishes nothing until it takes over
+        self.standby, self.resync = standby_or_resume(self, self.ckpt, self.g, self._take_over)
+        self.active = self.standby is None
         if self.mode == 'lockstep':
             # lockstep paces the window on the plant's step; realtime runs on the timer alone
             # (following every state there cost the plant a delivery and this node a wake-up
