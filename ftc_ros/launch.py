@@ -60,8 +60,8 @@ NODES = ['bag_recorder', 'plant_sim', 'failure_injector', 'adaptive_controller',
 #: the nodes ``respawn`` restarts: plant_sim is the run's clock and holds the true state (a
 #: run whose plant died is started again), bag_recorder holds the bag open
 RESPAWNABLE = ('failure_injector', 'adaptive_controller', 'reference_model')
-#: respawn back-off: the n-th restart of a node (n = 0, 1, ...) waits
-#: min(RESPAWN_BACKOFF_S * 2**n, RESPAWN_BACKOFF_MAX_S) after its death was seen
+#: respawn back-off after a death was seen: the first restart of a node waits 0 s, the
+#: (n+1)-th (n >= 1) min(RESPAWN_BACKOFF_S * 2**(n-1), RESPAWN_BACKOFF_MAX_S)
 RESPAWN_BACKOFF_S = 0.1
 RESPAWN_BACKOFF_MAX_S = 5.0
 #: the most restarts of one node in one run (``respawn_limit``)
