@@ -126,7 +126,10 @@ class Respawner:
             fh.write(f'\n--- ftc-ros run: standby {self.forked} of {name} (forked by the '
                      f'zygote) ---\n')
         proc = self.graph.zygote.start(name, self.graph.args[name] + [
-            '-p', 'graph.standby:=true', *self._resume_args(path)], self.graph.logs[name])
+            # (the run's start, which a standby forked before it cannot be told as a
+            # parameter, goes in a file beside its checkpoint at the takeover)
+            '-p', 'graph.standby:=true', '-p', f'graph.resume_from:={path}'],
+            self.graph.logs[name])
         self.standbys[name] = (proc, path)
 
     # -- the loop ----------------------------------------------------------------------------
