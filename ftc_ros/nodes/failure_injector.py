@@ -62,6 +62,20 @@ from .intra import create_publisher
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
+#: the watchdog looks this many times per watchdog.timeout (and at most once a step)
+WATCHDOG_CHECKS = 5
+
+
+def watchdog_period(dt: float, timeout: float) -> float:
+    """Realtime: seconds between the injector watchdog's looks, max(dt, timeout / 5).
+
+    Not every step: a timer at the control rate wakes the process once more per step
+    for nothing while commands come (measured, bench/bench_graph.py). A trip comes at
+    most timeout / 5 late, and while it is engaged the held input goes out at this
+    period, well inside the plant's own watchdog.timeout.
+    """
+    return max(float(dt), float(timeout) / WATCHDOG_CHECKS)
+
 
 class FailureInjector(Node):
     """Actuator layer node: commands in, applied inputs out, failures by schedule or service."""
@@ -183,7 +197,8 @@ class FailureInjector(Node):
         self.t_start = wall()
         create_timer(self, 1.0, self._diagnostics)
         if self.mode == 'realtime':
-            create_timer(self, self.scn.dt, self._watchdog)
+            create_timer(self, watchdog_period(self.scn.dt, self.g['watchdog.timeout']),
+                         self._watchdog)
 
     # -- per step -----------------------------------------------------------------------------
     def _command(self, msg: ActuatorCommand) -> None:
