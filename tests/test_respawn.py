@@ -12,12 +12,12 @@ docs/architecture.md, "Checkpoints and respawn"): with a hot standby the node is
 (death seen to its resumed checkpoint) in 0.10-0.31 s; the error stays well under
 E_OUTAGE_MAX during an outage (the plant's unstable mode at +0.5 runs on the
 watchdog's held input) and is back in the band it had before the kill within
-T_RECOVER_S. The test is opt-in (FTC_ROS_CHAOS=1): the five-process realtime graph
-misses 27-43 % of its 200 Hz periods on this machine even without --respawn (the
-same with the tree before checkpoints; issue 10's floors are not met), and in such
-a run the controller falls behind for 0.5-3 s or the Gamma = (50, 10) loop diverges
-after the second failure, which this test rightly fails. It is not yet the 5-of-5
-test issue 14 asks for.
+T_RECOVER_S. The test is opt-in (FTC_ROS_CHAOS=1): it passed 6 of 8 runs on 24 December,
+with the graph itself missing 0.01 % of its periods; in the other two a process of the
+graph stopped for ~0.3 s (once 0.6 s) some seconds after a SIGKILL, which looks like
+Fast DDS's shared-memory health check of a killed process's ports (docs/architecture.md),
+and the loop diverged or the bag had a gap no outage covers, which this test rightly
+fails. It is not yet the 5-of-5 test issue 14 asks for.
 """
 from __future__ import annotations
 
@@ -189,10 +189,10 @@ def run_chaos(out, domain_id, seed=CHAOS_SEED):
 
 
 @pytest.mark.skipif(os.environ.get('FTC_ROS_CHAOS') != '1',
-                    reason='not yet reliable on 2 cores (issue 14 stays open): the '
-                           'five-process realtime graph misses 27-43 % of its 200 Hz periods '
-                           'here even without --respawn (issue 10), and the loop stalls or '
-                           'diverges in some runs; FTC_ROS_CHAOS=1 runs it')
+                    reason='not yet reliable (issue 14 stays open): 6 of 8 runs passed; some '
+                           'seconds after a SIGKILL a process of the graph can stop for ~0.3 '
+                           's (Fast DDS shared memory, docs/architecture.md) and the loop '
+                           'diverges or the bag has a gap; FTC_ROS_CHAOS=1 runs it')
 def test_chaos_controller_and_reference_killed_the_run_goes_on(tmp_path, domain_id,
                                                                compiled_kernels):
     out = tmp_path / 'chaos'
