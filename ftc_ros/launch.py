@@ -41,6 +41,8 @@ from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, RunResult
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.1
+#: most spin_once calls of one poll of the launcher's node (each takes one message)
+POLL_MAX_CALLS = 200
 #: how long the launcher waits for every node to report its endpoints matched (kernels are
 #: compiled before the nodes start, so this covers process start-up and discovery)
 STARTUP_TIMEOUT_S = 120.0
@@ -478,7 +480,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     node = rclpy.create_node('ftc_run', context=ctx)
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    state = {'ready': set(), 'last': None, 'end': None, 'ctrl_error': ''}
+    state = {'ready': set(), 'last': None, 'end': None, 'ctrl_error': '', 'taken': 0}
     respawner = None
     t_matched = None
 
@@ -495,6 +497,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         respawner.start_standbys()          # they come up with the nodes
 
     def on_ready(msg) -> None:
+        state['taken'] += 1
         state['ready'].add(msg.data)
         if respawner is not None:
             respawner.on_ready(msg.data)
@@ -505,6 +508,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     start_pub = node.create_publisher(String, '/ftc/start', latched_qos())
 
     def on_diagnostics(msg):
+        state['taken'] += 1
         for st in msg.status:
             name = st.name.rsplit('/', 1)[-1]
             if name == 'plant_sim':
@@ -525,12 +529,21 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                              QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                                         reliability=ReliabilityPolicy.RELIABLE))
 
+    def taken() -> int:
+        return state['taken'] + (respawner.taken if respawner is not None else 0)
+
     def poll(timeout: float = 0.0) -> None:
-        # one callback per spin_once (~0.5 ms each, even with nothing to do); /diagnostics
-        # brings ~6 messages a second
-        for _ in range(3):
+        # one callback per spin_once (~0.5 ms each, even with nothing to do): at least 3,
+        # and on while they bring messages. /diagnostics brings ~6 a second; with
+        # --respawn each node's checkpoint comes every 0.5 s simulated, some 50 a second
+        # in a fast lockstep run, more than 3 a poll: a backlog would make the restart
+        # restore an older checkpoint than the node had published (seen)
+        for i in range(POLL_MAX_CALLS):
+            before = taken()
             ex.spin_once(timeout_sec=timeout)
             timeout = 0.0
+            if i >= 2 and taken() == before:
+                break
     status, message = STATUS_OK, ''
     injected = []
     bar = None

@@ -69,6 +69,7 @@ class Respawner:
         self.limit, self.backoff_s, self.backoff_max_s = int(limit), backoff_s, backoff_max_s
         self.FailureEvent = FailureEvent
         self.kept: Dict[str, object] = {}
+        self.taken = 0                          # checkpoints taken (the launcher's poll)
         for name in self.names:
             node.create_subscription(Checkpoint, checkpoint_topic(name),
                                      partial(self._keep, name), checkpoint_qos())
@@ -134,6 +135,7 @@ class Respawner:
 
     # -- the loop ----------------------------------------------------------------------------
     def _keep(self, name: str, msg) -> None:
+        self.taken += 1
         if msg.resumed and self.state.get(name) == STARTING:
             self._back(name)                    # the restored state: it is back
         old = self.kept.get(name)
