@@ -86,16 +86,25 @@ def steal_share(before: List[int], after: List[int]) -> float:
     return d[7] / max(sum(d), 1) if len(d) > 7 else float('nan')
 
 
-def proc_cpu(pid) -> Optional[float]:
-    """CPU time (user + system) of a process in s (None once it is gone)."""
+def proc_cpu(pid, tid: Optional[int] = None) -> Optional[float]:
+    """CPU time (user + system) of a process, or of its thread ``tid``, in s (None once gone)."""
+    path = f'/proc/{pid}/stat' if tid is None else f'/proc/{pid}/task/{tid}/stat'
     try:
-        text = Path(f'/proc/{pid}/stat').read_text()
+        text = Path(path).read_text()
     except OSError:
         return None
     fields = text[text.rindex(')') + 2:].split()    # after "pid (comm) "
     if fields[0] in ('Z', 'X'):
         return None                 # a zombie's times may already be folded away
     return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def processes_of(by_node: Dict[str, int]) -> Dict[str, int]:
+    """One entry per process of pids.json's {node: pid}: a container's nodes share its line."""
+    by_pid: Dict[int, List[str]] = {}
+    for name, pid in by_node.items():
+        by_pid.setdefault(pid, []).append(name)
+    return {'+'.join(names): pid for pid, names in by_pid.items()}
 
 
 class CpuMonitor(threading.Thread):
@@ -123,11 +132,7 @@ class CpuMonitor(threading.Thread):
                     by_node = json.loads(pids_file.read_text())
                 except ValueError:
                     continue
-                # one entry per process: the nodes a container runs share its line
-                by_pid: Dict[int, List[str]] = {}
-                for name, pid in by_node.items():
-                    by_pid.setdefault(pid, []).append(name)
-                self.pids = {'+'.join(names): pid for pid, names in by_pid.items()}
+                self.pids = processes_of(by_node)
                 self.plant_pid = by_node.get('plant_sim')
             time.sleep(0.02)
         while not self.stop_flag.is_set():

@@ -55,11 +55,10 @@ for p in (ROOT, ROOT / 'bench'):
         sys.path.insert(0, str(p))
 
 from bench_graph import (KAMALI, RT_GAMMA, _START_LINE, cpu_counters, loadavg,  # noqa: E402
-                         steal_share)
+                         proc_cpu, processes_of, steal_share)
 from ftc_ros.launch import run_graph  # noqa: E402
 from ftc_ros.scenario import load_scenario  # noqa: E402
 
-_TICK = os.sysconf('SC_CLK_TCK')
 SETTLE_S = 5.0
 
 #: (class, substrings of a frame that put a sample in it): the innermost frame that holds
@@ -76,17 +75,6 @@ CLASSES = (
     ('node python', ('ftc_ros/nodes/', 'ftc_ros/bag/', 'rclpy/')),
 )
 SHOWN = [c for c, _ in CLASSES if c != 'wait'] + ['other']
-
-
-def thread_cpu(pid: int, tid: Optional[int] = None) -> Optional[float]:
-    """CPU s (user + system) of a process, or of one of its threads."""
-    path = f'/proc/{pid}/stat' if tid is None else f'/proc/{pid}/task/{tid}/stat'
-    try:
-        text = Path(path).read_text()
-    except OSError:
-        return None
-    fields = text[text.rindex(')') + 2:].split()
-    return (int(fields[11]) + int(fields[12])) / _TICK
 
 
 def classify(stack: str) -> str:
@@ -118,7 +106,6 @@ class Window(threading.Thread):
         self.pids: Dict[str, int] = {}
         self.cpu: Dict[str, tuple] = {}
         self.steps = 0.0
-        self.error = ''
 
     def run(self) -> None:
         logs = [self.out / 'logs' / 'plant_sim.log', self.out / 'logs' / 'graph_container.log']
@@ -127,16 +114,12 @@ class Window(threading.Thread):
                 log.exists() and _START_LINE.search(log.read_text()) for log in logs):
             time.sleep(0.05)
         time.sleep(SETTLE_S)
-        by_node = json.loads((self.out / 'pids.json').read_text())
-        by_pid: Dict[int, list] = {}
-        for name, pid in by_node.items():
-            by_pid.setdefault(pid, []).append(name)
-        self.pids = {'+'.join(names): pid for pid, names in by_pid.items()}
-        before = {n: (thread_cpu(p), thread_cpu(p, p)) for n, p in self.pids.items()}
+        self.pids = processes_of(json.loads((self.out / 'pids.json').read_text()))
+        before = {n: (proc_cpu(p), proc_cpu(p, p)) for n, p in self.pids.items()}
         t0 = time.monotonic()
         time.sleep(self.window_s)
         elapsed = time.monotonic() - t0
-        after = {n: (thread_cpu(p), thread_cpu(p, p)) for n, p in self.pids.items()}
+        after = {n: (proc_cpu(p), proc_cpu(p, p)) for n, p in self.pids.items()}
         self.steps = elapsed * self.rate
         for name in self.pids:
             (a0, m0), (a1, m1) = before[name], after[name]
