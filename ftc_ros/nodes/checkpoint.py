@@ -37,6 +37,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ..core.checkpoint import CheckpointError, pack, unpack
 from ..core.timebase import steps_for
 from ..params import ParamsError
+from . import interrupt
 from .common import stamp_from_ns
 
 #: the nodes that publish checkpoints (the launcher keeps theirs)
@@ -319,7 +320,8 @@ def standby_subscription(node: Node, standby: Optional['Standby'], msg_type, top
     if standby is None:
         return create_subscription(node, msg_type, topic, callback, qos)
     if qos.history == HistoryPolicy.KEEP_LAST:
-        sub = node.create_subscription(msg_type, topic, callback, qos)
+        sub = node.create_subscription(
+            msg_type, topic, interrupt.guard(node.context, callback, 'subscription'), qos)
         standby.park(sub)
         return sub
     from rclpy.serialization import deserialize_message
@@ -330,4 +332,5 @@ def standby_subscription(node: Node, standby: Optional['Standby'], msg_type, top
             callback(deserialize_message(data, msg_type))
         elif keep:
             held.append(data)
-    return node.create_subscription(msg_type, topic, raw, qos, raw=True)
+    return node.create_subscription(
+        msg_type, topic, interrupt.guard(node.context, raw, 'subscription'), qos, raw=True)

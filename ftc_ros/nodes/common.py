@@ -8,7 +8,6 @@ registry :mod:`ftc_ros.systems`), build the one role object they run
 from __future__ import annotations
 
 import array
-import inspect
 import math
 import os
 import signal
@@ -28,7 +27,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 from std_msgs.msg import String
 
 from ..params import Field, ParamsError, validate
-from . import intra
+from . import interrupt, intra
 
 #: node-graph parameters (not part of the scenario; set by `ftc-ros run` or `-p`)
 GRAPH_SCHEMA: Dict[str, Field] = {
@@ -412,21 +411,12 @@ def _matched(node: Node, topic: str, kind: str) -> int:
     return total + (bus.matched(node, name, kind) if bus is not None else 0)
 
 
-_NO_ARGS = inspect.Signature()
-
-
 def create_timer(node: Node, period_s: float, callback: Callable[[], None]):
-    """``node.create_timer`` for a callback that takes no TimerInfo, without its per-call cost.
+    """``node.create_timer`` for a callback that takes no TimerInfo (:func:`interrupt.guard`).
 
-    rclpy inspects a timer callback's signature on every call (to pass a TimerInfo
-    to callbacks that ask for one); for a bound method that took 70 us a call here,
-    a third of an empty timer callback and a sixth of the realtime plant's tick. A
-    plain function carrying a preset ``__signature__`` makes the inspection a lookup.
+    The callback costs no signature inspection a call, and a signal may end it half-way.
     """
-    def call() -> None:
-        callback()
-    call.__signature__ = _NO_ARGS
-    return node.create_timer(period_s, call)
+    return node.create_timer(period_s, interrupt.guard(node.context, callback))
 
 
 class ReadyReporter:
@@ -467,7 +457,9 @@ class StartGate:
         self.started = False
         self._cb = on_start
         if wait:
-            self.sub = node.create_subscription(String, '/ftc/start', self._msg, latched_qos())
+            self.sub = node.create_subscription(
+                String, '/ftc/start', interrupt.guard(node.context, self._msg, 'subscription'),
+                latched_qos())
             self.ready = ReadyReporter(node, node.get_name())
         else:
             self.sub = None
@@ -578,6 +570,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
+    interrupt.reset()
     bus = intra.begin(intra_process and len(factories) > 1, len(factories))
     executor = intra.BusExecutor(make_executor(), bus)
     try:
@@ -600,8 +593,11 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
             executor.add_node(node)
         # a process ends by itself only when every node in it can finish (the plant alone)
         can_end = all(hasattr(n, 'finished') for n in nodes)
-        while rclpy.ok() and not (can_end and all(n.finished for n in nodes)):
+        while rclpy.ok() and not interrupt.requested() and \
+                not (can_end and all(n.finished for n in nodes)):
             executor.spin_once(timeout_sec=0.1)
+        if interrupt.requested():        # a signal ended a callback half-way
+            raise KeyboardInterrupt
         for node in nodes:
             if hasattr(node, 'linger'):
                 node.linger(executor)

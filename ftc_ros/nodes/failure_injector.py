@@ -51,6 +51,7 @@ from ..core.actuators import (HEALTHY, LOSS_OF_EFFECTIVENESS, MODE_NAMES, SOURCE
 from ..core.codes import INTERMITTENT, TARGET_ACTUATOR, TARGET_SENSOR
 from ..core.faults import FaultError, check_fault, sensor_assumption_problem
 from ..systems import system_of
+from . import interrupt
 from . import ros2_control as r2c
 from .common import (Diagnostics, ReadyReporter, StartGate, check_graph_scenario, control_qos,
                      create_timer, events_qos, exposure, finite_vector, float_array,
@@ -161,10 +162,12 @@ class FailureInjector(Node):
 
     def _serve(self) -> None:
         """The services (~/inject and ~/clear only where exposure allows them)."""
+        def srv(srv_type, name, callback):
+            self.create_service(srv_type, name, interrupt.guard(self.context, callback, 'service'))
         if self.serves_inject:
-            self.create_service(InjectFailure, '~/inject', self._inject)
-            self.create_service(ClearFailures, '~/clear', self._clear)
-        self.create_service(ListActuators, '~/list', self._list)
+            srv(InjectFailure, '~/inject', self._inject)
+            srv(ClearFailures, '~/clear', self._clear)
+        srv(ListActuators, '~/list', self._list)
 
     def _take_over(self) -> None:
         """Standby: the checkpoint is restored; from now on this is the injector."""

@@ -36,6 +36,8 @@ from typing import Callable, Dict, List, Optional, Tuple
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 
+from . import interrupt
+
 #: the process's bus while a container builds and runs its nodes (None: one node alone)
 _BUS: Optional['IntraProcess'] = None
 
@@ -114,7 +116,8 @@ class IntraProcess:
         node, msg_type, topic, name, cb, qos, kw = sub
         pubs = self.publishers.get(name, [])
         if not pubs or any(p.msg_type is not msg_type for p in pubs):
-            return node.create_subscription(msg_type, topic, cb, qos, **kw)
+            return node.create_subscription(
+                msg_type, topic, interrupt.guard(node.context, cb, 'subscription'), qos, **kw)
         if kw.get('raw'):               # a raw subscriber gets the bytes the middleware would
             from rclpy.serialization import serialize_message
             from ftc_ros.bag.encode import encoder_for
@@ -227,4 +230,5 @@ def create_subscription(node: Node, msg_type, topic: str, callback, qos, **kw):
     """A subscription of ``node``: in-process when a node of the process publishes the topic."""
     if _BUS is not None:
         return _BUS.subscription(node, msg_type, topic, callback, qos, **kw)
-    return node.create_subscription(msg_type, topic, callback, qos, **kw)
+    return node.create_subscription(
+        msg_type, topic, interrupt.guard(node.context, callback, 'subscription'), qos, **kw)

@@ -1,0 +1,85 @@
+"""Callbacks that a signal may end half-way, without the executor reporting a failure.
+
+rclpy's EventsExecutor logs whatever a callback raises as ``[FATAL] Exception in
+'timers' callback`` with the traceback, before it raises it on. Two exceptions are
+the normal end of a run, not failures, yet land inside a callback at times:
+
+* SIGTERM's handler (``run_nodes``) raises KeyboardInterrupt wherever the main
+  thread is, a callback included;
+* on SIGINT rclpy's own handler shuts the context down from its thread, so a
+  callback that is publishing or logging then gets an RCLError ("publisher's
+  context is invalid"); seen in CI on the plant's start-up log line.
+
+:func:`guard` wraps a callback so that the first is recorded (:func:`requested`; the
+spin loop ends and shuts down as for a signal between callbacks) and the second is
+dropped once the context is no longer ok. Anything else, and anything raised while
+the context is ok, goes to the executor as before.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Callable
+
+_STATE = {'requested': False}
+_NO_ARGS = inspect.Signature()
+
+
+def requested() -> bool:
+    """Whether a guarded callback was interrupted by a KeyboardInterrupt."""
+    return _STATE['requested']
+
+
+def reset() -> None:
+    """Forget an earlier interruption (a new run in the same process)."""
+    _STATE['requested'] = False
+
+
+def _ending(context) -> bool:
+    return not context.ok()
+
+
+def guard(context, callback: Callable, kind: str = 'timer') -> Callable:
+    """``callback`` wrapped for a 'timer', a 'subscription' or a 'service' (``kind``).
+
+    A timer's takes no argument, a subscription's the message, a service's the request
+    and the response (an interrupted call answers the response as it is).
+
+    The timer wrapper carries a preset ``__signature__``: rclpy inspects a timer
+    callback's signature on every call (to pass a TimerInfo to callbacks that ask
+    for one); for a bound method that took 70 us a call here, a third of an empty
+    timer callback, and a preset signature makes it a lookup.
+    """
+    if kind == 'timer':
+        def call() -> None:
+            try:
+                callback()
+            except KeyboardInterrupt:
+                _STATE['requested'] = True
+            except Exception:
+                if not _ending(context):
+                    raise
+        call.__signature__ = _NO_ARGS
+        return call
+    if kind == 'subscription':
+        def take(msg) -> None:
+            try:
+                callback(msg)
+            except KeyboardInterrupt:
+                _STATE['requested'] = True
+            except Exception:
+                if not _ending(context):
+                    raise
+        return take
+    if kind == 'service':
+        def serve(request, response):
+            try:
+                return callback(request, response)
+            except KeyboardInterrupt:
+                _STATE['requested'] = True
+            except Exception:
+                if not _ending(context):
+                    raise
+            return response
+        return serve
+    raise ValueError(f"kind must be 'timer', 'subscription' or 'service', got {kind!r}")

@@ -1,0 +1,99 @@
+"""A signal that lands inside a callback ends the node cleanly (ftc_ros.nodes.interrupt).
+
+CI once saw ``[FATAL] Exception in 'timers' callback`` from a plant that got SIGINT
+while its start-up timer logged: rclpy's handler had shut the context down under it.
+"""
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from ftc_ros.nodes import interrupt
+
+
+class _Context:
+    def __init__(self, ok: bool):
+        self._ok = ok
+
+    def ok(self) -> bool:
+        return self._ok
+
+
+def _raise(exc):
+    def cb(*_args):
+        raise exc
+    return cb
+
+
+def test_guard_records_an_interrupt_and_drops_errors_only_once_the_context_is_down():
+    interrupt.reset()
+    interrupt.guard(_Context(True), _raise(KeyboardInterrupt()))()
+    assert interrupt.requested()
+    interrupt.reset()
+    assert not interrupt.requested()
+    with pytest.raises(RuntimeError, match='real'):        # a live context: a real failure
+        interrupt.guard(_Context(True), _raise(RuntimeError('real')), 'subscription')(1)
+    interrupt.guard(_Context(False), _raise(RuntimeError('context invalid')), 'subscription')(1)
+    assert not interrupt.requested()
+    response = object()
+    served = interrupt.guard(_Context(True), _raise(KeyboardInterrupt()), 'service')
+    assert served(object(), response) is response and interrupt.requested()
+    interrupt.reset()
+    assert interrupt.guard(_Context(True), lambda req, resp: 7, 'service')(1, 2) == 7
+    with pytest.raises(ValueError, match='kind'):
+        interrupt.guard(_Context(True), print, 'action')
+
+
+# a node whose timer callback takes 0.3 s of every 0.31 s, then publishes and logs: a
+# signal sent once it runs lands inside the callback almost surely
+CHILD = textwrap.dedent('''
+    import sys, time
+    from pathlib import Path
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from ftc_ros.nodes.common import create_timer, run_nodes
+
+    marker = Path(sys.argv[1])
+
+    class Slow(Node):
+        def __init__(self):
+            super().__init__('slow_callbacks')
+            self.pub = self.create_publisher(String, 'slow', 10)
+            create_timer(self, 0.01, self._tick)
+
+        def _tick(self):
+            marker.touch()
+            time.sleep(0.3)
+            self.pub.publish(String(data='tick'))
+            self.get_logger().info('tick')
+
+    raise SystemExit(run_nodes([Slow], sys.argv[:1]))
+''')
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_inside_a_callback_ends_the_node_without_an_error(sig, tmp_path, domain_id):
+    marker = tmp_path / 'in_callback'
+    log = tmp_path / 'child.log'
+    with log.open('w') as out:
+        p = subprocess.Popen([sys.executable, '-c', CHILD, str(marker)], stdout=out,
+                             stderr=subprocess.STDOUT)
+    try:
+        t_end = time.monotonic() + 60
+        while not marker.exists() and p.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert marker.exists(), log.read_text()
+        time.sleep(0.1)                 # inside the 0.3 s callback now
+        p.send_signal(sig)
+        assert p.wait(20) == 0, log.read_text()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    text = log.read_text()
+    for word in ('Traceback', 'FATAL', 'Error', 'Exception'):
+        assert word not in text, text
