@@ -50,7 +50,7 @@ def test_guard_records_an_interrupt_and_drops_errors_only_once_the_context_is_do
 
 # a node whose timer callback takes 0.3 s of every 0.31 s, then publishes and logs: a
 # signal sent once it runs lands inside the callback almost surely
-CHILD = textwrap.dedent('''
+CHILD = textwrap.dedent("""
     import sys, time
     from pathlib import Path
     from rclpy.node import Node
@@ -72,7 +72,7 @@ CHILD = textwrap.dedent('''
             self.get_logger().info('tick')
 
     raise SystemExit(run_nodes([Slow], sys.argv[:1]))
-''')
+""")
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
