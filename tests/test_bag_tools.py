@@ -629,6 +629,17 @@ def test_realtime_sigkill_repair_and_sigint(tmp_path, domain_id, procs):
     steps2 = plant_steps(second)
     assert steps2 == list(range(steps2[0], steps2[-1] + 1))
     assert steps2[-1] >= sigint_at
+    # realtime, alone in its process: taken on a timer (nodes/polled.py), yet each message
+    # logged at its own receive time, not at the take's (a take holds several steps)
+    assert rec['taken'] == 'every 0.02 s'
+    from mcap.reader import make_reader
+    with open(next(second.glob('*.mcap')), 'rb') as fh:
+        log_times = [m.log_time for _, ch, m in make_reader(fh).iter_messages()
+                     if ch.topic == '/plant/state']
+    assert len(log_times) == len(steps2)
+    # stamped at the take, four states in 20 ms would share one moment: 3 of 4 gaps ~0
+    bunched = float(np.mean(np.diff(sorted(log_times)) < 500_000))
+    assert bunched < 0.5, bunched
     # the realtime report from the bag: latency and missed periods
     metrics, rdir = bag_tools.write_bag_report(second, tmp_path / 'rt_report')
     assert metrics['mode'] == 'realtime', metrics

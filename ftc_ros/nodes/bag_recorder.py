@@ -7,6 +7,8 @@ when all publishers are reliable, else best effort with a queue of 1000;
 transient local when all are), and the offered profiles are what the bag
 records (``offered_qos_profiles``, as rosbag2 does). Callbacks are raw: the
 serialized bytes go to the MCAP file as they arrive, no decode and re-encode.
+In realtime, alone in its process, the recorder takes them every ``bag.poll_period``
+s (:mod:`ftc_ros.nodes.polled`) instead of waking once per message.
 
 Log time: with ``bag.stamp_time`` (lockstep) the header stamp, read from the
 CDR bytes, for messages stamped with simulated time, and the newest such stamp
@@ -58,6 +60,7 @@ from ..params import Field, ParamsError, validate
 from . import intra
 from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
 from .checkpoint import CHECKPOINTED, checkpoint_topic
+from .polled import PolledSubscriptions
 
 RECORDER_SCHEMA = {
     'bag.path': Field('str', doc='output bag directory (must not exist or be empty)'),
@@ -77,6 +80,11 @@ RECORDER_SCHEMA = {
     'bag.drain_timeout': Field('float', required=False, default=10.0, min=0.0,
                                doc='on SIGINT/SIGTERM: take queued messages for at most this '
                                    'long (s) before closing'),
+    'bag.poll_period': Field('float', required=False, default=0.02, min=0.0, max=1.0,
+                             doc='realtime, recorder in a process of its own: take the '
+                                 'recorded topics every this many seconds, not a wake per '
+                                 'message (0: a callback per message; log time stays the '
+                                 'receive time)'),
     'graph.mode': Field('str', required=False, default='lockstep',
                         choices=['lockstep', 'realtime']),
     **foxglove_schema(),
@@ -129,7 +137,13 @@ class BagRecorder(Node):
         self.mode = p['graph.mode']
         self.flush_period = p['bag.flush_period']
         self.drain_timeout = p['bag.drain_timeout']
+        self.poll_period = p['bag.poll_period']
         self.drained = None
+        # realtime alone: the topics are taken on a timer (nodes/polled.py); lockstep
+        # and a container keep a callback per message
+        self.polled = PolledSubscriptions(self) if (
+            p['bag.poll_period'] > 0 and self.mode == 'realtime' and not intra.composed()) \
+            else None
         scenario_text = None
         if p['bag.scenario_file']:
             with open(p['bag.scenario_file']) as fh:
@@ -163,6 +177,8 @@ class BagRecorder(Node):
         self.discovery_timer = create_timer(self, 0.1, self._discover)
         self._discover()
         self.flush_timer = create_timer(self, self.flush_period, self._flush)
+        if self.polled is not None:
+            self.poll_timer = create_timer(self, self.poll_period, self.polled.take_all)
         self.diag = Diagnostics(self)
         self.diag_timer = create_timer(self, 1.0, self._diagnostics)
         self.ready = ReadyReporter(self, 'bag_recorder')
@@ -208,8 +224,11 @@ class BagRecorder(Node):
             callback = self._callback(topic, ty)
             if self.live is not None:
                 callback = self._forwarding(callback, topic, ty, qos)
-            self.subs.append(intra.create_subscription(self, cls, topic, callback, qos,
-                                                       raw=True))
+            if self.polled is not None:
+                self.polled.add(cls, topic, qos, callback)
+            else:
+                self.subs.append(intra.create_subscription(self, cls, topic, callback, qos,
+                                                           raw=True))
         if not self.pending:
             self.discovery_timer.cancel()
 
@@ -223,17 +242,22 @@ class BagRecorder(Node):
                                       f'{msgtype} here')
             return record
 
-        def record_and_forward(data: bytes) -> None:
-            record(data)
+        def record_and_forward(data: bytes, received_ns=None) -> None:
+            record(data, received_ns)
             forward(data)
         return record_and_forward
 
     def _callback(self, topic: str, msgtype: str):
+        """What records a message of ``topic``: ``f(data, received_ns=None)``.
+
+        ``received_ns``: when the middleware received it, for a message taken later
+        (:mod:`ftc_ros.nodes.polled`); None: now.
+        """
         write = self.writer.write_raw
         counts = self.counts
         gaps = self.steps.get(topic)
         if topic == SCENARIO_TOPIC:
-            def on_scenario(data: bytes) -> None:
+            def on_scenario(data: bytes, _received_ns=None) -> None:
                 text = _cdr_string(data)
                 if META_SCENARIO not in self.writer.custom_data:
                     self.writer.add_metadata(META_SCENARIO, {'text': text})
@@ -242,19 +266,19 @@ class BagRecorder(Node):
                 counts[topic] += 1
             return on_scenario
         if not self.stamp_time:
-            def on_receive(data: bytes) -> None:
-                write(topic, time.time_ns(), data)
+            def on_receive(data: bytes, received_ns=None) -> None:
+                write(topic, time.time_ns() if received_ns is None else received_ns, data)
                 counts[topic] += 1
                 if gaps is not None:
                     gaps.add(step_of(data))
             return on_receive
         if not _sim_stamped(msgtype):
-            def on_unstamped(data: bytes) -> None:
+            def on_unstamped(data: bytes, _received_ns=None) -> None:
                 write(topic, self.sim_now, data)
                 counts[topic] += 1
             return on_unstamped
 
-        def on_stamped(data: bytes) -> None:
+        def on_stamped(data: bytes, _received_ns=None) -> None:
             t = header_stamp_ns(data)
             if t < 0:
                 t = self.sim_now
@@ -278,6 +302,8 @@ class BagRecorder(Node):
         info = {'mode': self.mode, 'stamp_time': self.stamp_time,
                 'log_time': 'header stamp (simulated time)' if self.stamp_time else
                 'receive time (wall clock)', 'flush_period_s': self.flush_period,
+                'taken': (f'every {self.poll_period} s' if self.polled is not None
+                          else 'a callback per message'),
                 'finalized': final}
         if final:
             info['messages'] = dict(self.counts)
@@ -327,6 +353,8 @@ class BagRecorder(Node):
                 why = 'timeout'
                 break
             executor.spin_once(timeout_sec=0.002)
+            if self.polled is not None:
+                self.polled.take_all()
             n = sum(self.counts.values())
             if n != last:
                 last = n
@@ -350,6 +378,9 @@ class BagRecorder(Node):
 
     def on_shutdown(self) -> None:
         """Finalize the bag (index, metadata.yaml, the recording record)."""
+        if self.polled is not None:
+            self.polled.take_all()
+            self.polled.destroy()
         fallback = qos_yaml(history='keep_all') if self.mode == 'lockstep' else \
             qos_yaml(reliability='best_effort', depth=1)
         for topic, ty in self.pending.items():

@@ -407,6 +407,9 @@ def _matched(node: Node, topic: str, kind: str) -> int:
         if ent.topic_name == name:
             total += ent.get_subscription_count() if kind == 'pub' else \
                 ent.get_publisher_count()
+    polled = getattr(node, 'polled', None)      # subscriptions taken on a timer (nodes/polled)
+    if kind == 'sub' and polled is not None:
+        total += polled.publisher_count(name)
     bus = intra.bus()
     return total + (bus.matched(node, name, kind) if bus is not None else 0)
 
