@@ -1,4 +1,4 @@
-"""A signal that lands inside a callback ends the node cleanly (ftc_ros.nodes.interrupt).
+"""The spin loop of run_nodes: signals inside callbacks (ftc_ros.nodes.interrupt), loop timers.
 
 CI once saw ``[FATAL] Exception in 'timers' callback`` from a plant that got SIGINT
 while its start-up timer logged: rclpy's handler had shut the context down under it.
@@ -97,3 +97,23 @@ def test_signal_inside_a_callback_ends_the_node_without_an_error(sig, tmp_path, 
     text = log.read_text()
     for word in ('Traceback', 'FATAL', 'Error', 'Exception'):
         assert word not in text, text
+
+
+def test_loop_timer_keeps_the_rcl_schedule_and_skips_the_deadlines_it_missed():
+    from ftc_ros.nodes import common
+    calls = []
+    t = common.LoopTimer(0.005, lambda: calls.append(1), _Context(True))
+    t0 = t.next
+    t.fire(t0 + 0.001)                  # on time: the next deadline one period on
+    assert t.next == pytest.approx(t0 + 0.005) and len(calls) == 1
+    t.fire(t0 + 0.0175)                 # 2.5 periods late: one call, the missed ones skipped
+    assert t.next == pytest.approx(t0 + 0.020) and len(calls) == 2
+    common._LOOP_TIMERS[:] = [t]
+    t.cancel()
+    assert not t.active and common._LOOP_TIMERS == []
+    assert common._run_due_timers() == 0.1
+    raising = common.LoopTimer(0.005, _raise(KeyboardInterrupt()), _Context(True))
+    interrupt.reset()
+    raising.fire(raising.next)          # guarded as an rclpy timer of the node is
+    assert interrupt.requested()
+    interrupt.reset()

@@ -55,8 +55,8 @@ from . import interrupt
 from . import ros2_control as r2c
 from .common import (Diagnostics, ReadyReporter, StartGate, check_graph_scenario, control_qos,
                      create_timer, events_qos, exposure, finite_vector, float_array,
-                     graph_parameters, latched_qos, run_node, scenario_from_parameters,
-                     stamp_from_ns, wall)
+                     graph_parameters, latched_qos, loop_timer, run_node,
+                     scenario_from_parameters, stamp_from_ns, wall)
 from .checkpoint import Checkpointer, standby_or_resume, standby_subscription
 from .driver import JUMP, READY, RESEND, StepSync
 from .intra import create_publisher
@@ -200,8 +200,8 @@ class FailureInjector(Node):
         self.t_start = wall()
         create_timer(self, 1.0, self._diagnostics)
         if self.mode == 'realtime':
-            create_timer(self, watchdog_period(self.scn.dt, self.g['watchdog.timeout']),
-                         self._watchdog)
+            loop_timer(self, watchdog_period(self.scn.dt, self.g['watchdog.timeout']),
+                       self._watchdog)
 
     # -- per step -----------------------------------------------------------------------------
     def _command(self, msg: ActuatorCommand) -> None:

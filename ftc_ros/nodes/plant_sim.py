@@ -44,8 +44,8 @@ from ..params import ParamsError
 from ..systems import system_of
 from . import ros2_control as r2c
 from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
-                     events_qos, finite_vector, float_array, graph_parameters, run_node,
-                     scenario_from_parameters, stamp_from_ns, wall)
+                     events_qos, finite_vector, float_array, graph_parameters, loop_timer,
+                     run_node, scenario_from_parameters, stamp_from_ns, wall)
 from .checkpoint import Checkpointer
 from .driver import READY, StepSync
 from .intra import create_publisher, create_subscription
@@ -299,7 +299,7 @@ class PlantSim(Node):
         else:
             self.t_start = wall()
             self._publish_state()
-            self.timer = create_timer(self, self.scn.dt, self._tick)
+            self.timer = loop_timer(self, self.scn.dt, self._tick)
         self.diag_timer = create_timer(self, 1.0, self._diagnostics)
 
     def _diagnostics(self) -> None:
