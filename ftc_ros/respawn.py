@@ -71,8 +71,12 @@ class Respawner:
         self.kept: Dict[str, object] = {}
         self.taken = 0                          # checkpoints taken (the launcher's poll)
         for name in self.names:
+            # deep enough that a restarted node's `resumed` checkpoint (its sign of being
+            # back) is still queued when the next one comes before this loop takes it:
+            # with depth 1 a lockstep run (a checkpoint every ~0.1 s of wall time)
+            # once lost it and recorded no `restarted` event
             node.create_subscription(Checkpoint, checkpoint_topic(name),
-                                     partial(self._keep, name), checkpoint_qos())
+                                     partial(self._keep, name), checkpoint_qos(depth=100))
         self.event_pub = node.create_publisher(FailureEvent, 'failures/events', events_qos())
         self.state = {n: UP for n in self.names}
         self.restarts = {n: 0 for n in self.names}

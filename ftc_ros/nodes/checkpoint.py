@@ -46,9 +46,14 @@ CHECKPOINTED = ('plant_sim', 'failure_injector', 'adaptive_controller', 'referen
 SETTLE_S = 0.05
 
 
-def checkpoint_qos() -> QoSProfile:
-    """Reliable, transient local, depth 1: a late joiner gets the newest checkpoint."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+def checkpoint_qos(depth: int = 1) -> QoSProfile:
+    """Reliable, transient local, depth 1: a late joiner gets the newest checkpoint.
+
+    A reader that must see every checkpoint between two takes (the launcher, waiting
+    for a restarted node's ``resumed`` one) asks for a deeper queue; the writers keep
+    depth 1, so a late joiner still gets only the newest.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
