@@ -657,7 +657,13 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         can_end = all(hasattr(n, 'finished') for n in nodes)
         while rclpy.ok() and not interrupt.requested() and \
                 not (can_end and all(n.finished for n in nodes)):
-            executor.spin_once(timeout_sec=_run_due_timers() if _LOOP_TIMERS else 0.1)
+            if bus is not None and bus.queue:
+                # in-process messages first (the applied input of a composed graph's
+                # step k must reach the plant before its tick), as with rclpy timers
+                timeout = 0.0
+            else:
+                timeout = _run_due_timers() if _LOOP_TIMERS else 0.1
+            executor.spin_once(timeout_sec=timeout)
         if interrupt.requested():        # a signal ended a callback half-way
             raise KeyboardInterrupt
         for node in nodes:
