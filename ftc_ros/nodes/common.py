@@ -434,8 +434,10 @@ class LoopTimer:
     injector's watchdog on loop timers: 3.0-3.4 against 3.6-4.0 ms of CPU a step,
     0.07-0.18 % against 0.28-0.58 % of the periods missed (three runs each,
     alternating, a slow hour). Same schedule as an rcl timer: deadlines at start + n *
-    period; a tick later than a whole period skips the deadlines it missed. Only for
-    nodes spun by :func:`run_nodes` (every ftc_ros node is).
+    period; a tick later than a whole period skips the deadlines it missed. In a
+    container, in-process messages already queued go before a due tick, as they went
+    before an rclpy timer's. Only for nodes spun by :func:`run_nodes` (every ftc_ros
+    node is).
     """
 
     def __init__(self, period_s: float, callback: Callable[[], None], context):
