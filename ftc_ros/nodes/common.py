@@ -473,13 +473,14 @@ def loop_timer(node: Node, period_s: float, callback: Callable[[], None]) -> Loo
 
 def _run_due_timers() -> float:
     """Fire the loop timers that are due; seconds until the next deadline (at most 0.1)."""
+    if not _LOOP_TIMERS:                # most processes: no work and no clock read
+        return 0.1
     now = wall()
     for timer in list(_LOOP_TIMERS):
         if timer.active and now >= timer.next:
             timer.fire(now)
-    if not _LOOP_TIMERS:
-        return 0.1
-    return min(0.1, max(0.0, min(t.next for t in _LOOP_TIMERS) - wall()))
+    nearest = min((t.next for t in _LOOP_TIMERS), default=math.inf)
+    return min(0.1, max(0.0, nearest - wall()))
 
 
 class ReadyReporter:
@@ -664,7 +665,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
                 # step k must reach the plant before its tick), as with rclpy timers
                 timeout = 0.0
             else:
-                timeout = _run_due_timers() if _LOOP_TIMERS else 0.1
+                timeout = _run_due_timers()
             executor.spin_once(timeout_sec=timeout)
         if interrupt.requested():        # a signal ended a callback half-way
             raise KeyboardInterrupt

@@ -35,51 +35,30 @@ def reset() -> None:
     _STATE['requested'] = False
 
 
-def _ending(context) -> bool:
-    return not context.ok()
-
-
 def guard(context, callback: Callable, kind: str = 'timer') -> Callable:
     """``callback`` wrapped for a 'timer', a 'subscription' or a 'service' (``kind``).
 
     A timer's takes no argument, a subscription's the message, a service's the request
-    and the response (an interrupted call answers the response as it is).
-
-    The timer wrapper carries a preset ``__signature__``: rclpy inspects a timer
-    callback's signature on every call (to pass a TimerInfo to callbacks that ask
-    for one); for a bound method that took 70 us a call here, a third of an empty
-    timer callback, and a preset signature makes it a lookup.
+    and the response (an interrupted call answers the response as it is). One wrapper
+    serves all three: rclpy calls a service with two arguments, binds a subscription's
+    callback to one, and inspects a timer's signature on every call (to pass a
+    TimerInfo to callbacks that ask for one; for a bound method that took 70 us a call
+    here, a third of an empty timer callback), so the timer wrapper carries a preset
+    empty ``__signature__``, which makes that inspection a lookup.
     """
+    if kind not in ('timer', 'subscription', 'service'):
+        raise ValueError(f"kind must be 'timer', 'subscription' or 'service', got {kind!r}")
+    service = kind == 'service'
+
+    def call(*args):
+        try:
+            return callback(*args)
+        except KeyboardInterrupt:
+            _STATE['requested'] = True
+        except Exception:
+            if context.ok():
+                raise
+        return args[1] if service else None
     if kind == 'timer':
-        def call() -> None:
-            try:
-                callback()
-            except KeyboardInterrupt:
-                _STATE['requested'] = True
-            except Exception:
-                if not _ending(context):
-                    raise
         call.__signature__ = _NO_ARGS
-        return call
-    if kind == 'subscription':
-        def take(msg) -> None:
-            try:
-                callback(msg)
-            except KeyboardInterrupt:
-                _STATE['requested'] = True
-            except Exception:
-                if not _ending(context):
-                    raise
-        return take
-    if kind == 'service':
-        def serve(request, response):
-            try:
-                return callback(request, response)
-            except KeyboardInterrupt:
-                _STATE['requested'] = True
-            except Exception:
-                if not _ending(context):
-                    raise
-            return response
-        return serve
-    raise ValueError(f"kind must be 'timer', 'subscription' or 'service', got {kind!r}")
+    return call
