@@ -540,7 +540,15 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         # restore an older checkpoint than the node had published (seen)
         for i in range(POLL_MAX_CALLS):
             before = taken()
-            ex.spin_once(timeout_sec=timeout)
+            try:
+                ex.spin_once(timeout_sec=timeout)
+            except RuntimeError:
+                # Ctrl-C inside a take: the KeyboardInterrupt raised while pybind11
+                # converted the message comes out as "Unable to convert call argument"
+                # (seen in CI); rclpy's handler has shut the context down by then
+                if not ctx.ok():
+                    raise KeyboardInterrupt from None
+                raise
             timeout = 0.0
             if i >= 2 and taken() == before:
                 break
