@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
-from .fastdds import fastdds_info, give_profile
 from .bag import result_from_bag
 from .core.timebase import steps_for
 from .progress import Progress
@@ -124,19 +123,13 @@ def kill_leftover_nodes(out: Path) -> None:
             pass
 
 
-def graph_env(domain_id: int, out: Optional[Path] = None) -> Dict[str, str]:
-    """Environment of the node processes.
-
-    With ``out`` (the run's directory), also ftc_ros's Fast DDS profile, written there,
-    unless the user hands Fast DDS a set-up of their own (:mod:`ftc_ros.fastdds`).
-    """
+def graph_env(domain_id: int) -> Dict[str, str]:
+    """Environment of the node processes."""
     from .nodes.common import localhost_default     # the nodes' own rule (run_nodes)
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     localhost_default(env)
     env.setdefault('PYTHONUNBUFFERED', '1')
-    if out is not None:
-        give_profile(env, out)
     return env
 
 
@@ -153,7 +146,7 @@ class Graph:
         self.zygote = None
         #: node name -> the process it runs in (a process of its own, or the container)
         self.proc_of: Dict[str, str] = {}
-        self.env = graph_env(domain_id, out)
+        self.env = graph_env(domain_id)
         (out / 'logs').mkdir(parents=True, exist_ok=True)
         extra = extra or {}
         common = ['--params-file', str(params_file), '-p', f'graph.mode:={mode}']
@@ -694,7 +687,6 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                                'restarts': respawner.records}
     if priority:
         run_info['priority'] = {'how': priority, 'nodes': prio_done}
-    run_info['fastdds'] = fastdds_info(graph.env)
     if foxglove:
         run_info['foxglove'] = live_info
     (out / 'run.json').write_text(json.dumps(run_info, indent=2))

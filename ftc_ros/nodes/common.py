@@ -147,9 +147,7 @@ def exposure(env: Optional[Mapping[str, str]] = None,
 
     Wider: ROS_AUTOMATIC_DISCOVERY_RANGE unset, empty, SUBNET or SYSTEM_DEFAULT; a
     non-empty ROS_STATIC_PEERS (unless the range is OFF: rcl ignores the peers then); a
-    non-empty variable of PROFILE_VARIABLES, except FASTDDS_DEFAULT_PROFILES_FILE naming
-    ftc_ros's own shared-memory profile (:mod:`ftc_ros.fastdds`: it changes a transport
-    timeout and widens nothing); DEFAULT_PROFILE_FILE in ``cwd`` (the working
+    non-empty variable of PROFILE_VARIABLES; DEFAULT_PROFILE_FILE in ``cwd`` (the working
     directory) unless SKIP_DEFAULT_XML_FILE=1. ``reason`` names every cause ('; '
     between them), or says why it is not wider.
     """
@@ -163,21 +161,16 @@ def exposure(env: Optional[Mapping[str, str]] = None,
     peers = [p.strip() for p in env.get('ROS_STATIC_PEERS', '').split(';') if p.strip()]
     if peers and rng != 'OFF':
         why.append(f'ROS_STATIC_PEERS={";".join(peers)}')
-    from ..fastdds import PROFILE_VARIABLE, is_own_profile
     for var in PROFILE_VARIABLES:
-        value = env.get(var, '').strip()
-        if value and not (var == PROFILE_VARIABLE and is_own_profile(value)):
-            why.append(f'{var}={value} (a Fast DDS set-up of its own)')
+        if env.get(var, '').strip():
+            why.append(f'{var}={env[var].strip()} (a Fast DDS set-up of its own)')
     if env.get('SKIP_DEFAULT_XML_FILE', '') != '1':
         path = os.path.join(os.getcwd() if cwd is None else cwd, DEFAULT_PROFILE_FILE)
         if os.path.isfile(path):
             why.append(f'{path} (the Fast DDS profile of the working directory)')
     if why:
         return True, '; '.join(why)
-    own = (" (only ftc_ros's shared-memory one)"
-           if is_own_profile(env.get(PROFILE_VARIABLE, '').strip()) else '')
-    return False, (f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng}, no static peers, '
-                   f'no Fast DDS profile{own}')
+    return False, f'ROS_AUTOMATIC_DISCOVERY_RANGE={rng}, no static peers, no Fast DDS profile'
 
 
 def control_qos(mode: str) -> QoSProfile:
