@@ -19,8 +19,10 @@ directory and ROS domain, and prints:
   recorder received it (median, p99, max, share of intervals > 1.5 dt);
 * for every run: CPU seconds of each node process (``/proc/PID/stat``,
   sampled every 0.1 s while it lives; the last sample is taken as its total)
-  split into start-up (up to the plant's ``start`` log line) and run, plus
-  the launcher process (this one) over the run;
+  split into start-up (up to the plant's ``start`` log line), the run (to its
+  ``run ended`` line) and after the run (drain, last checkpoints, the bag's
+  close, the exit), plus the launcher process (this one) over the run; CPU per
+  step is the run's CPU over its steps (printed with what comes after, too);
 * the load average (``/proc/loadavg``) before and after each run, and the
   share of CPU time the hypervisor stole from this VM during it (``steal``,
   /proc/stat): the figures depend on what else the machine, and its host, runs.
@@ -68,6 +70,8 @@ FLOOR_LOCKSTEP_COMPOSED = 1500.0
 GOAL_LOCKSTEP_COMPOSED = 5000.0
 _TICK = os.sysconf('SC_CLK_TCK')
 _START_LINE = re.compile(r'\]: start$', re.M)
+#: the plant's line when its last step is done (the nodes then drain, write and exit)
+_END_LINE = re.compile(r'\]: run ended at step ', re.M)
 
 
 def loadavg() -> str:
@@ -117,6 +121,8 @@ class CpuMonitor(threading.Thread):
         self.pids: Dict[str, int] = {}
         self.last: Dict[str, float] = {}
         self.at_start: Dict[str, float] = {}
+        self.at_end: Dict[str, float] = {}
+        self.t_end: Optional[float] = None
         self.self_at_start: Optional[float] = None
         self.self_at_end: Optional[float] = None
         self.t_start: Optional[float] = None
@@ -153,6 +159,16 @@ class CpuMonitor(threading.Thread):
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
                     self.self_at_start = time.process_time()
+            if self.t_start is not None and self.t_end is None:
+                ended = False
+                for log in logs:
+                    try:
+                        ended = ended or bool(_END_LINE.search(log.read_text()))
+                    except OSError:
+                        pass
+                if ended:
+                    self.t_end = time.monotonic()
+                    self.at_end = dict(self.last)
             if self.t_start is not None and self.self_at_end is None and \
                     proc_cpu(self.plant_pid) is None:
                 self.self_at_end = time.process_time()    # the plant has ended the run
@@ -161,14 +177,21 @@ class CpuMonitor(threading.Thread):
             time.sleep(self.period)
 
     def table(self) -> Dict[str, tuple]:
-        """Per node: (start-up CPU s, run CPU s)."""
+        """Per node: (start-up CPU s, run CPU s, CPU s after the run).
+
+        The run is from the plant's ``start`` line to its ``run ended`` line (sampled
+        every ``period``); after it, the drain, the last checkpoints, the bag's close and
+        the exit (nan when the end line was not seen: the run then counts to the exit).
+        """
         out = {}
         for name in self.pids:
             total = self.last.get(name, float('nan'))
             s0 = self.at_start.get(name, float('nan'))
-            out[name] = (s0, total - s0)
+            end = self.at_end.get(name, total)
+            out[name] = (s0, end - s0, total - end if self.at_end else float('nan'))
         if self.self_at_start is not None and self.self_at_end is not None:
-            out['(launcher)'] = (float('nan'), self.self_at_end - self.self_at_start)
+            out['(launcher)'] = (float('nan'), self.self_at_end - self.self_at_start,
+                                 float('nan'))
         return out
 
 
@@ -264,23 +287,30 @@ def _cpu_lines(fig: dict) -> List[str]:
         [n for n in fig['cpu'] if n not in NODES]
     lines = []
     for n in names:
-        s0, run = fig['cpu'][n]
+        s0, run, after = fig['cpu'][n]
         lines.append(f'    {n:20s} start-up {s0:6.2f} s   run {run:6.2f} s '
-                     f'({100 * run / wall:5.1f} % of a core)')
+                     f'({100 * run / wall:5.1f} % of a core)   after the run {after:5.2f} s')
     total = sum(v[1] for v in fig['cpu'].values() if np.isfinite(v[1]))
     lines.append(f'    {"total":20s} {"":17s}run {total:6.2f} s ({100 * total / wall:5.1f} % '
                  f'of a core; {os.cpu_count()} cores)')
     steps = fig.get('steps') or fig['run'].get('steps') or 0
     if steps:
-        lines.append(f'    CPU per step (the nodes, all summed): '
-                     f'{1e3 * node_cpu_per_step(fig):.2f} ms')
+        lines.append(f'    CPU per step (the nodes, all summed; start to the last step): '
+                     f'{1e3 * node_cpu_per_step(fig):.2f} ms; with what they do after the '
+                     f'run (to their exit): {1e3 * node_cpu_per_step(fig, after=True):.2f} ms')
     return lines
 
 
-def node_cpu_per_step(fig: dict) -> float:
-    """CPU seconds of the node processes (not the launcher) per step of the run."""
+def node_cpu_per_step(fig: dict, after: bool = False) -> float:
+    """CPU seconds of the node processes (not the launcher) per step of the run.
+
+    The run's CPU (start line to end line); ``after``: with the CPU after the run too.
+    """
     steps = fig.get('steps') or fig['run'].get('steps') or 1
-    cpu = sum(v[1] for n, v in fig['cpu'].items() if n != '(launcher)' and np.isfinite(v[1]))
+    cpu = 0.0
+    for n, (_, run, aft) in fig['cpu'].items():
+        if n != '(launcher)' and np.isfinite(run):
+            cpu += run + (aft if after and np.isfinite(aft) else 0.0)
     return cpu / steps
 
 
