@@ -17,7 +17,9 @@ with the graph itself missing 0.01 % of its periods; in the other two a process 
 graph stopped for ~0.3 s (once 0.6 s) some seconds after a SIGKILL, which looks like
 Fast DDS's shared-memory health check of a killed process's ports (docs/architecture.md),
 and the loop diverged or the bag had a gap no outage covers, which this test rightly
-fails. It is not yet the 5-of-5 test issue 14 asks for.
+fails. On 24 December's evening it passed 5 of 5 (one of them with such a stall on a topic it
+does not check); a shorter shared-memory health check made the stalls shorter but brought
+1 s disruptions (docs/architecture.md). It is not yet the 5-of-5 test issue 14 asks for.
 """
 from __future__ import annotations
 
