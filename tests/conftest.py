@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -17,6 +18,14 @@ KAMALI = CONFIG / 'kamali2017.yaml'
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_DOMAIN_ID', str(110 + os.getpid() % 100))
 os.environ.setdefault('MPLBACKEND', 'Agg')
+
+# The tests stop their runs with SIGINT, as Ctrl-C does. A suite started in the background
+# by a shell without job control (`./dev test &`, `nohup`) inherits SIGINT ignored, and so
+# would every node and launcher it starts (an ignored signal stays ignored across exec):
+# the SIGINT would do nothing and those tests fail. The default disposition is put back
+# here, so the children get it.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
