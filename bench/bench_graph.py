@@ -111,6 +111,17 @@ def processes_of(by_node: Dict[str, int]) -> Dict[str, int]:
     return {'+'.join(names): pid for pid, names in by_pid.items()}
 
 
+def _logged(logs: List[Path], line: re.Pattern) -> bool:
+    """Whether one of the (growing) log files holds ``line`` yet."""
+    for log in logs:
+        try:
+            if line.search(log.read_text()):
+                return True
+        except OSError:
+            pass
+    return False
+
+
 class CpuMonitor(threading.Thread):
     """Samples the CPU time of the run's node processes (pids.json) until they exit."""
 
@@ -149,24 +160,12 @@ class CpuMonitor(threading.Thread):
                     self.last[name] = c
                     alive += 1
             if self.t_start is None:
-                started = False
-                for log in logs:
-                    try:
-                        started = started or bool(_START_LINE.search(log.read_text()))
-                    except OSError:
-                        pass
-                if started:
+                if _logged(logs, _START_LINE):
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
                     self.self_at_start = time.process_time()
             if self.t_start is not None and self.t_end is None:
-                ended = False
-                for log in logs:
-                    try:
-                        ended = ended or bool(_END_LINE.search(log.read_text()))
-                    except OSError:
-                        pass
-                if ended:
+                if _logged(logs, _END_LINE):
                     self.t_end = time.monotonic()
                     self.at_end = dict(self.last)
             if self.t_start is not None and self.self_at_end is None and \
