@@ -540,15 +540,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         # restore an older checkpoint than the node had published (seen)
         for i in range(POLL_MAX_CALLS):
             before = taken()
-            try:
-                ex.spin_once(timeout_sec=timeout)
-            except RuntimeError:
-                # Ctrl-C inside a take: the KeyboardInterrupt raised while pybind11
-                # converted the message comes out as "Unable to convert call argument"
-                # (seen in CI); rclpy's handler has shut the context down by then
-                if not ctx.ok():
-                    raise KeyboardInterrupt from None
-                raise
+            ex.spin_once(timeout_sec=timeout)
             timeout = 0.0
             if i >= 2 and taken() == before:
                 break
@@ -651,6 +643,14 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                     graph.proc('plant_sim').wait(5.0)
                 except subprocess.TimeoutExpired:
                     pass
+    except RuntimeError:
+        # Ctrl-C inside a take of any spin here (start-up, standbys, the inject call, the
+        # polls): the KeyboardInterrupt raised while pybind11 converted the message comes
+        # out as "Unable to convert call argument" (seen in CI); rclpy's handler has shut
+        # the context down by then, so it ends the run as Ctrl-C elsewhere does
+        if not ctx.ok():
+            raise KeyboardInterrupt from None
+        raise
     finally:
         if bar is not None:
             bar.close()
