@@ -95,9 +95,10 @@ def _write_timings(timings: dict) -> None:
 
 def _respawn_nodes(args):
     """The --respawn node list (or an exit code after a usage error)."""
-    from .launch import RESPAWNABLE
+    from .launch import RESPAWN_LIMIT, RESPAWNABLE
     if not args.respawn:
-        for given, flag in ((args.respawn_limit, 'limit'), (args.respawn_nodes, 'nodes')):
+        for given, flag in ((args.respawn_limit, 'limit'), (args.respawn_nodes, 'nodes'),
+                            (args.respawn_standbys, 'standbys')):
             if given is not None:
                 print(f'ftc-ros run: --respawn-{flag}: needs --respawn', file=sys.stderr)
                 return EXIT_USAGE
@@ -109,6 +110,11 @@ def _respawn_nodes(args):
     if args.respawn_limit is not None and args.respawn_limit < 1:
         print(f'ftc-ros run: --respawn-limit: expected at least 1, found {args.respawn_limit}',
               file=sys.stderr)
+        return EXIT_USAGE
+    limit = args.respawn_limit if args.respawn_limit is not None else RESPAWN_LIMIT
+    if args.respawn_standbys is not None and not 0 <= args.respawn_standbys <= limit:
+        print(f'ftc-ros run: --respawn-standbys: expected 0 to the restart limit ({limit}), '
+              f'found {args.respawn_standbys}', file=sys.stderr)
         return EXIT_USAGE
     if args.respawn_nodes is None:
         return list(RESPAWNABLE)
@@ -183,8 +189,9 @@ def cmd_run(args) -> int:
                             inject=args.inject_at, baselines=not args.no_baselines,
                             compose=args.compose, graph_params=graph_params,
                             bag_compression=args.bag_compression or 'none',
-                            respawn=respawn, **({'respawn_limit': args.respawn_limit}
-                                                if args.respawn_limit is not None else {}),
+                            respawn=respawn, respawn_standbys=args.respawn_standbys,
+                            **({'respawn_limit': args.respawn_limit}
+                               if args.respawn_limit is not None else {}),
                             **foxglove_kwargs(args))
     from .report import summary_text
     print(summary_text(metrics))
@@ -335,6 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='--respawn: only these nodes (comma-separated)')
     r.add_argument('--respawn-limit', type=int, default=None, metavar='N',
                    help='--respawn: the most restarts of one node (default 5)')
+    r.add_argument('--respawn-standbys', type=int, default=None, metavar='N',
+                   help='--respawn: hot standbys of each node, made before the start '
+                        '(default 2; realtime: none made later, a restart beyond them is a '
+                        'new process)')
     add_foxglove_args(r, "the run's topics (graph modes; served by the recorder)")
     r.set_defaults(func=cmd_run)
 

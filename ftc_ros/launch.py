@@ -396,7 +396,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
               compose: bool = False, graph_params: Optional[Dict[str, object]] = None,
               foxglove: Optional[str] = None, foxglove_rate: float = 50.0,
               foxglove_allow_remote: bool = False, bag_compression: str = 'none',
-              respawn=False, respawn_limit: int = RESPAWN_LIMIT) -> dict:
+              respawn=False, respawn_limit: int = RESPAWN_LIMIT,
+              respawn_standbys: Optional[int] = None) -> dict:
     """Run the scenario through the node graph; bag in out/bag, report in out/report.
 
     ``compose``: the five nodes in one process (``graph_container``), messages
@@ -408,7 +409,9 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     ``bag.compression`` (``none`` or ``zstd``). ``respawn``: True (every node of
     RESPAWNABLE) or the names of the nodes to restart when they die, from their
     last checkpoint, at most ``respawn_limit`` times each (:mod:`ftc_ros.respawn`;
-    five processes only: composed, a crash takes the plant with it).
+    five processes only: composed, a crash takes the plant with it), with
+    ``respawn_standbys`` hot standbys each made before the start (default
+    :data:`ftc_ros.respawn.STANDBYS`; 0: every restart is a new process).
     """
     respawn = list(RESPAWNABLE) if respawn is True else list(respawn or [])
     for name in respawn:
@@ -422,6 +425,11 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                          'a plant does not resume; run without --compose')
     if int(respawn_limit) < 1:
         raise GraphError(f'respawn_limit: expected at least 1 restart, found {respawn_limit}')
+    from .respawn import STANDBYS
+    respawn_standbys = STANDBYS if respawn_standbys is None else int(respawn_standbys)
+    if not 0 <= respawn_standbys <= int(respawn_limit):
+        raise GraphError(f'respawn_standbys: expected 0 to respawn_limit ({respawn_limit}), '
+                         f'found {respawn_standbys}')
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from ftc_msgs.msg import PlantState
@@ -492,8 +500,10 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     if respawn:
         from .respawn import Respawner
         graph.start_zygote(params_file)     # warms up while the nodes start
+        # realtime: no standby forked after the start (its joining stalls the graph)
         respawner = Respawner(node, graph, respawn, scn.dt_ns, sim_now, respawn_limit,
-                              RESPAWN_BACKOFF_S, RESPAWN_BACKOFF_MAX_S)
+                              RESPAWN_BACKOFF_S, RESPAWN_BACKOFF_MAX_S,
+                              standbys=respawn_standbys, refill=mode == 'lockstep')
         respawner.start_standbys()          # they come up with the nodes
 
     def on_ready(msg) -> None:
@@ -561,8 +571,8 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         if respawner is not None:
             waited = respawner.wait_standbys(lambda: ex.spin_once(timeout_sec=0.05),
                                              state['ready'], STARTUP_TIMEOUT_S)
-            print(f'respawn: standbys of {", ".join(respawner.standbys)} up '
-                  f'({waited:.1f} s after the nodes)', flush=True)
+            print(f'respawn: {respawn_standbys} standby(s) each of {", ".join(respawner.names)} '
+                  f'up ({waited:.1f} s after the nodes)', flush=True)
         if foxglove and (out / 'foxglove.json').exists():     # the recorder wrote it
             live_info = json.loads((out / 'foxglove.json').read_text())
             print(f'foxglove: serving on {live_info["url"]} (bag_recorder)', flush=True)
@@ -662,7 +672,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         # the Fast DDS shared-memory files of processes that were killed (a crash, a test's
         # SIGKILL) stay behind: remove every file of a dead process (ftc_ros.shm)
         from .shm import clean_stale_fastdds
-        shm_cleaned = clean_stale_fastdds()
+        shm_cleaned = clean_stale_fastdds(after_run=domain_id)
     wall_total = time.monotonic() - t_wall0
     res = result_from_bag(out / 'bag', scn, mode)
     res.status = status if status != STATUS_OK else res.status
@@ -683,6 +693,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                 'injected_by_service': injected, 'shm_files_removed': len(shm_cleaned)}
     if respawner is not None:
         run_info['respawn'] = {'nodes': respawner.names, 'limit': int(respawn_limit),
+                               'standbys': respawn_standbys, 'refill': respawner.refill,
                                'backoff_s': [respawner.delay(n) for n in range(respawn_limit)],
                                'restarts': respawner.records}
     if priority:

@@ -7,28 +7,33 @@ the reference model; the field ``respawn`` of each node, as ros2 launch has it).
 * It keeps the newest checkpoint of every node (``<node>/checkpoint``,
   :mod:`ftc_ros.nodes.checkpoint`): a DDS writer's history dies with its process,
   so the launcher is where a checkpoint outlives the node.
-* It keeps a **hot standby** of each respawnable node: a process forked from the
-  warm :mod:`ftc_ros.zygote` with the node's own arguments plus
+* It keeps **hot standbys** of each respawnable node (``standbys``, 2 by default): processes
+  forked from the warm :mod:`ftc_ros.zygote` with the node's own arguments plus
   ``graph.standby:=true`` (:class:`ftc_ros.nodes.checkpoint.Standby`): built,
   discovered and matched, but silent. A process started after a crash needs
   0.1-3 s of DDS discovery before its first message reaches it (measured here,
   bimodal), time in which the plant runs on a held input; a standby needs none.
-  The first standbys start with the nodes and the run starts once the launcher
-  sees their checkpoint publishers (:meth:`Respawner.wait_standbys`): a
-  participant coming up stalled the running 2-core graph for 0.1-0.3 s here,
-  1.5-3 s after its fork. A replacement forked after a takeover does that once,
-  during the run.
+  The standbys start with the nodes and the run starts once the launcher has seen
+  each of them report ready (:meth:`Respawner.wait_standbys`). In a realtime run no
+  standby is forked after the start: every process of the graph opens a new
+  participant's shared-memory ports, and an opening that meets the new port's idle
+  listener just after a check of it waits the port's wait timeout (333 ms, Fast DDS's
+  ``healthy_check``) while it holds its participant's send lock, so a replacement
+  forked after a takeover stalled a node of the running graph for ~0.3 s, 1.5-3 s
+  later (docs/architecture.md). In lockstep, where a stall costs only time, a new
+  standby is forked after each takeover, so the pool stays full.
 * When a node's process has ended, it records a node event (``NODE_DIED``, with
   the exit code), waits the back-off (:meth:`Respawner.delay`: 0 s before the first
   restart, then doubling from RESPAWN_BACKOFF_S, at most RESPAWN_BACKOFF_MAX_S),
   writes the kept checkpoint into the standby's ``graph.resume_from`` file and
   sends it SIGUSR1: the standby restores it and takes over. Without a standby
   (it has not come up yet, or died) the node is forked anew with
-  ``graph.resume:=true graph.resume_from:=<file>``.
+  ``graph.resume:=true graph.resume_from:=<file>`` (a cold restart: the discovery
+  time above, and that process's own start-up).
 * The node is back when its ``resumed`` checkpoint arrives (a standby's; the
   launcher's subscription is long matched) or, for a new process, when it reports
   ready on ``/ftc/ready``: ``NODE_RESTARTED``, with the restart count and the
-  seconds from the death seen to then. A new standby is forked for the next time.
+  seconds from the death seen to then.
   After ``limit`` restarts a death is final (``NODE_GAVE_UP``): the run goes on
   under the watchdogs and ends ``error``.
 
@@ -52,6 +57,8 @@ from .core.codes import (NODE_DIED, NODE_EVENT_NAMES, NODE_GAVE_UP, NODE_RESTART
 UP, PENDING, STARTING, GAVE_UP = 'up', 'pending', 'starting', 'gave up'
 #: after the standbys are up, how long the launcher waits before it starts the run (s)
 STANDBY_SETTLE_S = 0.5
+#: hot standbys per respawnable node, made before the start (``--standbys``)
+STANDBYS = 2
 
 
 class Respawner:
@@ -59,7 +66,7 @@ class Respawner:
 
     def __init__(self, node, graph, names: Sequence[str], dt_ns: int,
                  sim_now: Callable[[], float], limit: int, backoff_s: float,
-                 backoff_max_s: float):
+                 backoff_max_s: float, standbys: int = STANDBYS, refill: bool = True):
         from ftc_msgs.msg import Checkpoint, FailureEvent
 
         from .nodes.checkpoint import checkpoint_qos, checkpoint_topic
@@ -83,7 +90,11 @@ class Respawner:
         self.due: Dict[str, float] = {}
         self.open: Dict[str, dict] = {}         # name -> the record of its current outage
         self.records: List[dict] = []
-        self.standbys: Dict[str, tuple] = {}    # name -> (process, its resume_from file)
+        #: name -> its standbys, oldest first: (process, its resume_from file)
+        self.standbys: Dict[str, List[tuple]] = {n: [] for n in self.names}
+        self.pool = int(standbys)
+        #: fork a new standby after each takeover (lockstep), or only before the start
+        self.refill = bool(refill)
         self.forked = 0                         # standbys forked, for the file names
         self.start_time: Optional[float] = None
         self.t0 = time.monotonic()
@@ -91,20 +102,30 @@ class Respawner:
 
     # -- standbys ----------------------------------------------------------------------------
     def start_standbys(self) -> None:
-        """Fork a standby of each node (with the nodes, before the start)."""
-        for name in self.names:
-            self._fork_standby(name)
+        """Fork the standbys of each node (with the nodes, before the start)."""
+        for _ in range(self.pool):
+            for name in self.names:
+                self._fork_standby(name)
+
+    @staticmethod
+    def standby_label(name: str, pid: int) -> str:
+        """What the standby of ``name`` in process ``pid`` reports on /ftc/ready."""
+        return f'{name}:standby:{pid}'
+
+    def waiting(self, ready: set) -> List[str]:
+        """The standbys (their /ftc/ready labels) not yet reported ready."""
+        return [self.standby_label(n, p.pid) for n, sbs in self.standbys.items()
+                for p, _ in sbs if self.standby_label(n, p.pid) not in ready]
 
     def wait_standbys(self, spin: Callable[[], None], ready: set, timeout_s: float) -> float:
         """Spin until every standby has reported ready, then STANDBY_SETTLE_S more; seconds.
 
-        A standby reports ``<name>:standby`` on /ftc/ready once matched; the settling
+        A standby reports ``<name>:standby:<pid>`` on /ftc/ready once matched; the settling
         time lets the other participants finish their side of the discovery. One not
         up by the timeout is left to come up during the run.
         """
         t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout_s and \
-                not all(f'{n}:standby' in ready for n in self.standbys):
+        while time.monotonic() - t0 < timeout_s and self.waiting(ready):
             spin()
         t_settle = time.monotonic() + STANDBY_SETTLE_S
         while time.monotonic() < t_settle:
@@ -122,7 +143,8 @@ class Respawner:
         return args
 
     def _fork_standby(self, name: str) -> None:
-        if self.graph.zygote is None or self.restarts[name] >= self.limit:
+        if self.graph.zygote is None or \
+                self.restarts[name] + len(self.standbys[name]) >= self.limit:
             return
         self.forked += 1
         path = self.graph.out / 'checkpoints' / f'{name}-standby-{self.forked}.cdr'
@@ -135,7 +157,7 @@ class Respawner:
             # parameter, goes in a file beside its checkpoint at the takeover)
             '-p', 'graph.standby:=true', '-p', f'graph.resume_from:={path}'],
             self.graph.logs[name])
-        self.standbys[name] = (proc, path)
+        self.standbys[name].append((proc, path))
 
     # -- the loop ----------------------------------------------------------------------------
     def _keep(self, name: str, msg) -> None:
@@ -160,13 +182,12 @@ class Respawner:
                 st = self.state[name]
             if st == PENDING and now >= self.due[name]:
                 self._restart(name, now)
-            sb = self.standbys.get(name)
-            if sb is not None and sb[0].poll() is not None:     # a standby died: none now
-                del self.standbys[name]
+            # a standby that died is one less
+            self.standbys[name] = [sb for sb in self.standbys[name] if sb[0].poll() is None]
 
     def on_ready(self, name: str) -> None:
         """A node reported ready on /ftc/ready: a node started anew is back."""
-        if name.endswith(':standby'):
+        if ':standby' in name:
             return
         if self.state.get(name) == STARTING and not self.open[name].get('standby'):
             self._back(name)
@@ -183,7 +204,8 @@ class Respawner:
         self._event(name, NODE_RESTARTED, float(self.restarts[name]), rec['down_s'],
                     f'{name} restarted ({self.restarts[name]} of at most {self.limit}: '
                     f'{via}), down {rec["down_s"]:.2f} s{how}')
-        self._fork_standby(name)                # for the next time
+        if self.refill:
+            self._fork_standby(name)            # for the next time
 
     def _died(self, name: str, now: float) -> None:
         code = self.graph.proc(name).returncode
@@ -207,7 +229,7 @@ class Respawner:
     def _restart(self, name: str, now: float) -> None:
         from rclpy.serialization import serialize_message
         kept = self.kept.get(name)
-        sb = self.standbys.pop(name, None)
+        sb = self.standbys[name].pop(0) if self.standbys[name] else None
         rec = self.open[name]
         if kept is not None and sb is not None:
             proc, path = sb
@@ -255,15 +277,17 @@ class Respawner:
     def close(self, timeout: float = 5.0) -> Dict[str, int]:
         """Stop the standbys that never took over (SIGINT, then SIGKILL); their exit codes."""
         codes = {}
-        for name, (proc, _) in self.standbys.items():
+        left = [(n, proc) for n, sbs in self.standbys.items() for proc, _ in sbs]
+        for _, proc in left:
             proc.send_signal(signal.SIGINT)
-        for name, (proc, _) in self.standbys.items():
+        for name, proc in left:
             try:
-                codes[name] = proc.wait(timeout)
+                code = proc.wait(timeout)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                codes[name] = proc.wait()
-        self.standbys = {}
+                code = proc.wait()
+            codes[f'{name}:{proc.pid}'] = code
+        self.standbys = {n: [] for n in self.names}
         return codes
 
     @property

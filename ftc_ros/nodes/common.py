@@ -486,12 +486,13 @@ def _run_due_timers() -> float:
 class ReadyReporter:
     """Publishes the node's name on /ftc/ready once its endpoints have matched their peers.
 
-    A standby (graph.standby) publishes ``<name>:standby``.
+    A standby (graph.standby) publishes ``<name>:standby:<pid>`` (the launcher waits for
+    each of its standbys: ftc_ros.respawn).
     """
 
     def __init__(self, node: Node, key: str, standby: bool = False):
         self.node = node
-        self.label = f'{node.get_name()}:standby' if standby else node.get_name()
+        self.label = f'{node.get_name()}:standby:{os.getpid()}' if standby else node.get_name()
         self.needs = READY_NEEDS.get(key, {'pub': {}, 'sub': {}})
         if getattr(node, 'mode', 'lockstep') == 'realtime':
             self.needs = READY_NEEDS_REALTIME.get(key, self.needs)
