@@ -21,6 +21,8 @@ import time
 SHM_DIR = '/dev/shm'
 LOCK_MIN_AGE_S = 1.0  # a newer lock file may be between its creator's open() and flock()
 UNLOCKED_MIN_AGE_S = 10.0  # a newer group without lock files may still be being set up
+#: Fast DDS's port numbers: PB + DG * domain + offset, the offset below DG (RTPS 9.6.1.1)
+PORT_BASE, DOMAIN_GAIN = 7400, 250
 
 _NAME = re.compile(r'^(?:sem\.(fastdds_port\d+)_mutex|(fastdds_(?:port\d+|[0-9a-z]{16}))'
                    r'(?:_el|_sl)?)$')
@@ -35,14 +37,22 @@ def fastdds_files(root: str = SHM_DIR) -> set[str]:
     return {n for n in names if n.startswith(('fastdds_', 'sem.fastdds_'))}
 
 
-def _mapped(root: str) -> set[str]:
+def domain_ports(domain_id: int) -> range:
+    """The port numbers (UDP and shared memory) of the participants of ``domain_id``."""
+    first = PORT_BASE + DOMAIN_GAIN * int(domain_id)
+    return range(first, first + DOMAIN_GAIN)
+
+
+def _mapped(root: str, skip_pid: int | None = None) -> set[str]:
     """Names of files in *root* that a live process maps, per ``/proc/<pid>/maps``.
 
     Processes whose maps cannot be read are skipped: they run as other users, whose files in
-    the sticky /dev/shm we could not delete anyway.
+    the sticky /dev/shm we could not delete anyway; so is ``skip_pid``.
     """
     prefix, found = os.path.join(os.path.realpath(root), ''), set()
     for pid in filter(str.isdigit, os.listdir('/proc')):
+        if skip_pid is not None and int(pid) == skip_pid:
+            continue
         try:
             with open(f'/proc/{pid}/maps') as maps:
                 for line in maps:
@@ -70,10 +80,15 @@ def _try_lock(path: str) -> int | None:
     return fd
 
 
-def _claim(root: str, members: list[str], mapped: set[str], now: float) -> list[int] | None:
-    """Locks of a stale group, held by us; None when the group may belong to a live process."""
+def _claim(root: str, members: list[str], mapped: set[str], now: float,
+           ended: bool = False) -> list[int] | None:
+    """Locks of a stale group, held by us; None when the group may belong to a live process.
+
+    ``ended``: the group's processes have all ended, so a group without lock files needs no
+    minimum age.
+    """
     locks = [n for n in members if n.endswith(('_el', '_sl'))]
-    min_age = LOCK_MIN_AGE_S if locks else UNLOCKED_MIN_AGE_S
+    min_age = LOCK_MIN_AGE_S if locks else 0.0 if ended else UNLOCKED_MIN_AGE_S
     try:
         if not mapped.isdisjoint(members) or any(
                 now - os.stat(os.path.join(root, n)).st_mtime < min_age for n in locks or members):
@@ -90,15 +105,18 @@ def _claim(root: str, members: list[str], mapped: set[str], now: float) -> list[
     return fds
 
 
-def _stale_groups(root: str):
+def _stale_groups(root: str, after_run: int | None = None):
     """Yield each stale group's file names while holding its locks (dropped on resume)."""
     groups: dict[str, list[str]] = {}
     for name in fastdds_files(root):
         if m := _NAME.match(name):
             groups.setdefault(m[1] or m[2], []).append(name)
-    mapped, now = _mapped(root), time.time()
-    for _, members in sorted(groups.items()):
-        if (fds := _claim(root, members, mapped, now)) is None:
+    mapped = _mapped(root, skip_pid=os.getpid() if after_run is not None else None)
+    ended = domain_ports(after_run) if after_run is not None else range(0)
+    now = time.time()
+    for key, members in sorted(groups.items()):
+        port = int(key[len('fastdds_port'):]) if key.startswith('fastdds_port') else -1
+        if (fds := _claim(root, members, mapped, now, port in ended)) is None:
             continue
         try:
             yield sorted(members)
@@ -107,7 +125,7 @@ def _stale_groups(root: str):
                 os.close(fd)
 
 
-def stale_fastdds_files(root: str = SHM_DIR) -> list[str]:
+def stale_fastdds_files(root: str = SHM_DIR, after_run: int | None = None) -> list[str]:
     """Fast DDS files in *root* that belong to no live process, group by group.
 
     A group with lock files is stale when each can be ``flock``-ed ``LOCK_EX | LOCK_NB`` (the
@@ -116,18 +134,25 @@ def stale_fastdds_files(root: str = SHM_DIR) -> list[str]:
     with no lock file (a port left without one, a lone ``sem.<port>_mutex``; ``fastdds shm
     clean`` never removes those) is stale once nobody maps it and all of it is
     ``UNLOCKED_MIN_AGE_S`` old. Names of other forms are never reported.
+
+    ``after_run``: the domain id of a run whose participants, the caller's aside, have all
+    ended (the launcher, after its nodes). Then what the caller itself maps does not count
+    (Fast DDS keeps a segment it received from mapped after its participant is gone: a
+    killed node's segment once stayed behind so), and a port of that domain without lock
+    files needs no minimum age: such a port is made during the shutdown, by a participant
+    sending to one whose owner had just removed it.
     """
-    return [name for members in _stale_groups(root) for name in members]
+    return [name for members in _stale_groups(root, after_run) for name in members]
 
 
-def clean_stale_fastdds(root: str = SHM_DIR) -> list[str]:
+def clean_stale_fastdds(root: str = SHM_DIR, after_run: int | None = None) -> list[str]:
     """Remove the files :func:`stale_fastdds_files` reports; return the names removed.
 
     A group is unlinked while its probe locks are still held, so that a process starting up
     cannot lock and reuse it meanwhile; files that vanish meanwhile are skipped.
     """
     removed = []
-    for members in _stale_groups(root):
+    for members in _stale_groups(root, after_run):
         for name in members:
             try:
                 os.unlink(os.path.join(root, name))

@@ -138,6 +138,25 @@ def test_mapped_files_are_kept(tmp_path):
         SEG_DEAD, SEG_DEAD + '_el', 'fastdds_port9', 'sem.fastdds_port9_mutex']
 
 
+def test_after_run_young_ports_of_its_domain_and_own_maps_count_as_stale(tmp_path):
+    # Domain 3's ports are 8150-8399. A port made at the run's shutdown (no lock file, one
+    # second old) is stale after that run (domain 3), not after another's (5); a young port
+    # of domain 4 is stale after neither. A dead owner's segment that this process maps is
+    # stale after a run only.
+    assert shm.domain_ports(3) == range(8150, 8400)
+    mine = ['fastdds_port8161', 'sem.fastdds_port8161_mutex']
+    other = ['fastdds_port8411', 'sem.fastdds_port8411_mutex']
+    make(tmp_path, *mine, *other, age=1.0)
+    make(tmp_path, SEG_DEAD, SEG_DEAD + '_el')
+    (tmp_path / SEG_DEAD).write_bytes(b'\0' * 4096)
+    with open(tmp_path / SEG_DEAD, 'r+b') as f, mmap.mmap(f.fileno(), 4096):
+        assert shm.stale_fastdds_files(tmp_path) == []
+        assert shm.stale_fastdds_files(tmp_path, after_run=5) == [SEG_DEAD, SEG_DEAD + '_el']
+        assert sorted(shm.clean_stale_fastdds(tmp_path, after_run=3)) == sorted(
+            [SEG_DEAD, SEG_DEAD + '_el', *mine])
+    assert {p.name for p in tmp_path.iterdir()} == set(other)
+
+
 def flock_free(path: Path) -> bool:
     fd = os.open(path, os.O_RDONLY)
     try:
