@@ -12,14 +12,11 @@ docs/architecture.md, "Checkpoints and respawn"): with a hot standby the node is
 (death seen to its resumed checkpoint) in 0.10-0.31 s; the error stays well under
 E_OUTAGE_MAX during an outage (the plant's unstable mode at +0.5 runs on the
 watchdog's held input) and is back in the band it had before the kill within
-T_RECOVER_S. The test is opt-in (FTC_ROS_CHAOS=1): it passed 6 of 8 runs on 24 December,
-with the graph itself missing 0.01 % of its periods; in the other two a process of the
-graph stopped for ~0.3 s (once 0.6 s) some seconds after a SIGKILL, which looks like
-Fast DDS's shared-memory health check of a killed process's ports (docs/architecture.md),
-and the loop diverged or the bag had a gap no outage covers, which this test rightly
-fails. On 24 December's evening it passed 5 of 5 (one of them with such a stall on a topic it
-does not check); a shorter shared-memory health check made the stalls shorter but brought
-1 s disruptions (docs/architecture.md). It is not yet the 5-of-5 test issue 14 asks for.
+T_RECOVER_S. Each kill is taken by one of the two standbys per node made before the
+start: until 25 December a replacement was forked after each takeover, and its joining
+stalled a node of the running graph for ~0.3 s 1.5-3 s later (Fast DDS's shared-memory
+health check), which failed about one run in four (a gap no outage covers, or a
+divergence). The runs since: docs/architecture.md.
 """
 from __future__ import annotations
 
@@ -142,6 +139,9 @@ def test_plant_sim_refuses_to_resume(tmp_path, procs, domain_id):
     (['--respawn', '--respawn-nodes', 'plant_sim'], 'plant_sim'),
     (['--respawn-limit', '2'], 'needs --respawn'),
     (['--respawn', '--respawn-limit', '0'], 'at least 1'),
+    (['--respawn-standbys', '1'], 'needs --respawn'),
+    (['--respawn', '--respawn-standbys', '-1'], '--respawn-standbys: expected 0 to'),
+    (['--respawn', '--respawn-limit', '2', '--respawn-standbys', '3'], 'limit (2), found 3'),
 ])
 def test_bad_respawn_options_are_refused(args, why, tmp_path):
     proc = ftc_ros('run', KAMALI, '--mode', 'realtime', '--out', tmp_path / 'x', *args)
@@ -186,15 +186,10 @@ def run_chaos(out, domain_id, seed=CHAOS_SEED):
             run.wait()
         kill_run_leftovers(out)
     # what is left in /dev/shm: nothing of this run's processes
-    new_stale = set(stale_fastdds_files()) & (fastdds_files() - shm_before)
+    new_stale = set(stale_fastdds_files(after_run=domain_id)) & (fastdds_files() - shm_before)
     return run.returncode, text, kills, new_stale
 
 
-@pytest.mark.skipif(os.environ.get('FTC_ROS_CHAOS') != '1',
-                    reason='not yet reliable (issue 14 stays open): 6 of 8 runs passed; some '
-                           'seconds after a SIGKILL a process of the graph can stop for ~0.3 '
-                           's (Fast DDS shared memory, docs/architecture.md) and the loop '
-                           'diverges or the bag has a gap; FTC_ROS_CHAOS=1 runs it')
 def test_chaos_controller_and_reference_killed_the_run_goes_on(tmp_path, domain_id,
                                                                compiled_kernels):
     out = tmp_path / 'chaos'
