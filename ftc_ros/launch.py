@@ -31,7 +31,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 from .bag import result_from_bag
 from .core.timebase import steps_for
@@ -573,6 +573,10 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                                              state['ready'], STARTUP_TIMEOUT_S)
             print(f'respawn: {respawn_standbys} standby(s) each of {", ".join(respawner.names)} '
                   f'up ({waited:.1f} s after the nodes)', flush=True)
+        if mode == 'realtime':
+            waited = warm_up(node, lambda: ex.spin_once(timeout_sec=0.02), state['ready'])
+            print(f'warm-up: every participant sent to every other ({waited:.1f} s)',
+                  flush=True)
         if foxglove and (out / 'foxglove.json').exists():     # the recorder wrote it
             live_info = json.loads((out / 'foxglove.json').read_text())
             print(f'foxglove: serving on {live_info["url"]} (bag_recorder)', flush=True)
@@ -703,6 +707,47 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     (out / 'run.json').write_text(json.dumps(run_info, indent=2))
     metrics['run'] = run_info
     return metrics
+
+
+#: how long the launcher waits for the warm-up's answers (s); how often it asks again
+WARMUP_TIMEOUT_S, WARMUP_ASK_EVERY_S = 20.0, 0.25
+
+
+def warm_up(node, spin: Callable[[], None], labels: set) -> float:
+    """Have every node and standby send one message to every other before a realtime start.
+
+    ``labels``: what they reported on /ftc/ready. The launcher asks on WARMUP_TOPIC
+    (``ask:<n>``, n = their subscriptions there and its own) until each has answered,
+    i.e. sent on that topic once all n subscriptions had matched its publisher
+    (ReadyReporter: the first message to a participant opens its shared-memory port,
+    which can wait up to 333 ms; better now than in the loop). Seconds taken. After
+    WARMUP_TIMEOUT_S it says who did not answer and returns: the run can start without.
+    """
+    from std_msgs.msg import String
+
+    from .nodes.common import WARMUP_ASK, WARMUP_TOPIC, warmup_qos
+    answered: set = set()
+    sub = node.create_subscription(String, WARMUP_TOPIC, lambda m: answered.add(m.data),
+                                   warmup_qos())
+    pub = node.create_publisher(String, WARMUP_TOPIC, warmup_qos())
+    want = set(labels)
+    ask = String(data=f'{WARMUP_ASK}{len(want) + 1}')
+    t0 = time.monotonic()
+    next_ask = t0
+    # (the two endpoints stay: destroyed, their removal would be announced to every
+    # participant as the run starts)
+    node.ftc_warmup = (sub, pub)
+    while not want <= answered:
+        now = time.monotonic()
+        if now - t0 > WARMUP_TIMEOUT_S:
+            print(f'warm-up: no answer after {WARMUP_TIMEOUT_S:.0f} s from '
+                  f'{", ".join(sorted(want - answered))}; starting without', flush=True)
+            break
+        if now >= next_ask:
+            pub.publish(ask)
+            next_ask = now + WARMUP_ASK_EVERY_S
+        spin()
+    return time.monotonic() - t0
 
 
 def check_bag_complete(res: RunResult, plant_steps: int) -> None:

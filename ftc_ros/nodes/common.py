@@ -483,11 +483,35 @@ def _run_due_timers() -> float:
     return min(0.1, max(0.0, nearest - wall()))
 
 
+#: the warm-up before a realtime start (ReadyReporter, ftc_ros.launch)
+WARMUP_TOPIC = '/ftc/warmup'
+#: the launcher's request on WARMUP_TOPIC: ``ask:<subscriptions it waits for>``
+WARMUP_ASK = 'ask:'
+
+
+def warmup_qos() -> QoSProfile:
+    """The warm-up topic: reliable, volatile (a request and its answers, nothing kept)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 class ReadyReporter:
     """Publishes the node's name on /ftc/ready once its endpoints have matched their peers.
 
     A standby (graph.standby) publishes ``<name>:standby:<pid>`` (the launcher waits for
     each of its standbys: ftc_ros.respawn).
+
+    It also answers the launcher's warm-up (WARMUP_TOPIC, realtime runs): asked with
+    ``ask:<n>``, once n subscriptions of the topic (every node, standby and the launcher)
+    are matched it publishes its label there, and so sends one message to every other
+    participant of the graph. Fast DDS opens the shared-memory port of a participant at
+    the first message sent to it, and an opening that finds the port's listener idle
+    just after a check of it waits the port's wait timeout (333 ms by default) holding
+    the sender's send lock; without the warm-up those openings came with a realtime
+    run's first messages and stalled it (a 0.55 s gap in controller/status at t = 0,
+    seen once with two standbys per node). A standby answers too: its takeover then
+    sends on opened ports.
     """
 
     def __init__(self, node: Node, key: str, standby: bool = False):
@@ -502,6 +526,20 @@ class ReadyReporter:
         self.pub = node.create_publisher(String, '/ftc/ready', latched_qos())
         self.done = False
         self.timer = create_timer(node, 0.05, self._poll)
+        self.warm_pub = node.create_publisher(String, WARMUP_TOPIC, warmup_qos())
+        self.warm_sub = node.create_subscription(
+            String, WARMUP_TOPIC, interrupt.guard(node.context, self._warm, 'subscription'),
+            warmup_qos())
+
+    def _warm(self, msg: String) -> None:
+        if not msg.data.startswith(WARMUP_ASK):
+            return                      # another participant's answer
+        try:
+            need = int(msg.data[len(WARMUP_ASK):])
+        except ValueError:
+            return
+        if self.warm_pub.get_subscription_count() >= need:
+            self.warm_pub.publish(String(data=self.label))
 
     def _poll(self) -> None:
         if self.done:
