@@ -289,6 +289,10 @@ class System:
             ctrl = self.controller(scn, kind)
             v, _ = ctrl.step(np.array(x), np.array(y), np.array(y_dot), *map(np.array, r))
             ctrl.estimate_norms()
+            # the controller node holds invalid sensor samples (its first state compiled
+            # this kernel: a 0.55 s stall at a realtime start on a fresh cache)
+            from .sensors import SensorHold
+            SensorHold(1).apply(np.zeros(1), np.ones(1, dtype=np.bool_))
         elif ref is not None:
             ref.step()
         u = v
