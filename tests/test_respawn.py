@@ -9,7 +9,7 @@
 
 The bounds of the chaos test come from measured runs on this machine kind (2 cores;
 docs/architecture.md, "Checkpoints and respawn"): with a hot standby the node is back
-(death seen to its resumed checkpoint) in 0.10-0.31 s; the error stays well under
+(death seen to its resumed checkpoint) in 0.10-0.21 s; the error stays well under
 E_OUTAGE_MAX during an outage (the plant's unstable mode at +0.5 runs on the
 watchdog's held input) and is back in the band it had before the kill within
 T_RECOVER_S. Each kill is taken by one of the two standbys per node made before the

@@ -508,10 +508,9 @@ class ReadyReporter:
     participant of the graph. Fast DDS opens the shared-memory port of a participant at
     the first message sent to it, and an opening that finds the port's listener idle
     just after a check of it waits the port's wait timeout (333 ms by default) holding
-    the sender's send lock; without the warm-up those openings came with a realtime
-    run's first messages and stalled it (a 0.55 s gap in controller/status at t = 0,
-    seen once with two standbys per node). A standby answers too: its takeover then
-    sends on opened ports.
+    the sender's send lock; without the warm-up those openings come with a realtime
+    run's first messages (docs/architecture.md, "Checkpoints and respawn"). A standby
+    answers too: its takeover then sends on opened ports.
     """
 
     def __init__(self, node: Node, key: str, standby: bool = False):
