@@ -25,7 +25,7 @@ the reference model; the field ``respawn`` of each node, as ros2 launch has it).
 * When a node's process has ended, it records a node event (``NODE_DIED``, with
   the exit code), waits the back-off (:meth:`Respawner.delay`: 0 s before the first
   restart, then doubling from RESPAWN_BACKOFF_S, at most RESPAWN_BACKOFF_MAX_S),
-  writes the kept checkpoint into the standby's ``graph.resume_from`` file and
+  writes the kept checkpoint into the oldest standby's ``graph.resume_from`` file and
   sends it SIGUSR1: the standby restores it and takes over. Without a standby
   (it has not come up yet, or died) the node is forked anew with
   ``graph.resume:=true graph.resume_from:=<file>`` (a cold restart: the discovery
@@ -57,7 +57,7 @@ from .core.codes import (NODE_DIED, NODE_EVENT_NAMES, NODE_GAVE_UP, NODE_RESTART
 UP, PENDING, STARTING, GAVE_UP = 'up', 'pending', 'starting', 'gave up'
 #: after the standbys are up, how long the launcher waits before it starts the run (s)
 STANDBY_SETTLE_S = 0.5
-#: hot standbys per respawnable node, made before the start (``--standbys``)
+#: hot standbys per respawnable node, made before the start (``--respawn-standbys``)
 STANDBYS = 2
 
 

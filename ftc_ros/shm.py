@@ -137,10 +137,10 @@ def stale_fastdds_files(root: str = SHM_DIR, after_run: int | None = None) -> li
 
     ``after_run``: the domain id of a run whose participants, the caller's aside, have all
     ended (the launcher, after its nodes). Then what the caller itself maps does not count
-    (Fast DDS keeps a segment it received from mapped after its participant is gone: a
-    killed node's segment once stayed behind so), and a port of that domain without lock
-    files needs no minimum age: such a port is made during the shutdown, by a participant
-    sending to one whose owner had just removed it.
+    (Fast DDS can keep a segment it received from mapped after its participant is gone;
+    a killed node's segment stayed behind after one chaos run, probably so), and a port
+    of that domain without lock files needs no minimum age: such a port is made during
+    the shutdown, by a participant sending to one whose owner had just removed it.
     """
     return [name for members in _stale_groups(root, after_run) for name in members]
 
