@@ -82,22 +82,18 @@ def compiled_kernels():
 
     Nodes a test starts then load it instead of compiling side by side on a cold
     cache (a fresh CI machine), which can outlast any start-up wait. numba keys its
-    cache on the path a module was imported from: this process imports ftc_ros from
-    the source tree, the installed nodes through build/ftc_ros (a link to it), so the
-    kernels are compiled for both, the nodes' copy in a process started outside the
-    source tree.
+    cache on the path a module was imported from: the test process imports ftc_ros
+    from the source tree, the installed nodes through build/ftc_ros (a link to it), so
+    the kernels are compiled from both, each in a process started in the directory
+    that gives that import (the source tree's root, and / ).
     """
-    from ftc_ros.scenario import load_scenario
-    from ftc_ros.systems import system_of
-    for cfg in sorted(CONFIG.glob('*.yaml')):
-        scn = load_scenario(cfg)
-        system_of(scn).warm_up(scn)
     code = ('import sys\nfrom ftc_ros.scenario import load_scenario\n'
             'from ftc_ros.systems import system_of\n'
             'for cfg in sys.argv[1:]:\n'
             '    scn = load_scenario(cfg)\n    system_of(scn).warm_up(scn)\n')
-    subprocess.run([sys.executable, '-c', code, *map(str, sorted(CONFIG.glob('*.yaml')))],
-                   cwd='/', check=True, timeout=600)
+    for cwd in (ROOT, '/'):
+        subprocess.run([sys.executable, '-c', code, *map(str, sorted(CONFIG.glob('*.yaml')))],
+                       cwd=cwd, check=True, timeout=600)
 
 
 @pytest.fixture
