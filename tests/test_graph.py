@@ -317,6 +317,48 @@ def test_inject_refusals_change_nothing(injector):
 
 # -- bad input to the nodes ---------------------------------------------------------------
 
+def test_realtime_injector_watchdog_looks_only_when_the_last_command_is_too_old(
+        compiled_kernels, domain_id):
+    """Each command moves the watchdog's next look to watchdog.timeout after it.
+
+    So the injector process is not woken for the watchdog while commands come (a
+    periodic look every timeout / 5 cost half a wake a step at 200 Hz), and it trips
+    once the timeout has run out, not up to a period later.
+    """
+    import rclpy
+    from ftc_ros.nodes import common
+    from ftc_ros.nodes.failure_injector import FailureInjector
+    timeout = 1.0                       # looks every 0.2 s once engaged
+    rclpy.init(args=['--ros-args', '--params-file', str(KAMALI), '-p', 'graph.mode:=realtime',
+                     '-p', 'graph.wait_for_start:=false', '-p', f'watchdog.timeout:={timeout}'],
+               domain_id=domain_id)
+    common._LOOP_TIMERS.clear()
+    inj = None
+    try:
+        inj = FailureInjector()
+        timer = inj.watchdog_timer
+        assert timer is not None and timer.period == pytest.approx(timeout / 5)
+        sent = []
+        inj._apply(np.zeros(inj.N), 1, sent.append)
+        assert len(sent) == 1 and timer.next == inj.last_cmd_wall + timeout
+        time.sleep(0.3)                 # past a period, inside the timeout
+        common._run_due_timers()
+        assert not inj.watchdog_on and timer.next == inj.last_cmd_wall + timeout
+        inj._apply(np.zeros(inj.N), 2, sent.append)       # a command: the deadline moves on
+        assert timer.next == inj.last_cmd_wall + timeout
+        while common.wall() < timer.next:
+            time.sleep(0.05)
+        common._run_due_timers()
+        assert inj.watchdog_on          # tripped at the deadline, then looks every period
+        assert timer.next > common.wall() and \
+            timer.next - common.wall() <= timeout / 5 + 1e-9
+    finally:
+        common._LOOP_TIMERS.clear()
+        if inj is not None:
+            inj.destroy_node()
+        rclpy.shutdown()
+
+
 def test_rejected_params_file_stops_the_node_with_the_loaders_message(tmp_path, domain_id):
     bad = tmp_path / 'bad.yaml'
     bad.write_text(KAMALI.read_text().replace('a_m: [1.0, 1.0]', 'a_m: [1.0, -1.0]'))

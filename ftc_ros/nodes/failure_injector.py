@@ -63,17 +63,19 @@ from .intra import create_publisher
 
 MODE_HELP = ', '.join(f'{i} ({n})' for i, n in enumerate(MODE_NAMES))
 
-#: the watchdog looks this many times per watchdog.timeout (and at most once a step)
+#: engaged, the watchdog sends the held input this many times per watchdog.timeout (at most
+#: once a step)
 WATCHDOG_CHECKS = 5
 
 
 def watchdog_period(dt: float, timeout: float) -> float:
-    """Realtime: seconds between the injector watchdog's looks, max(dt, timeout / 5).
+    """Realtime: seconds between the engaged watchdog's held inputs, max(dt, timeout / 5).
 
-    Not every step: a timer at the control rate wakes the process once more per step
-    for nothing while commands come (measured, bench/bench_graph.py). A trip comes at
-    most timeout / 5 late, and while it is engaged the held input goes out at this
-    period, well inside the plant's own watchdog.timeout.
+    While commands come the watchdog does not look at all: each command moves its next
+    look to ``watchdog.timeout`` after it (a deadline, :meth:`FailureInjector._apply`),
+    so the process is not woken for it, and a trip comes when the timeout runs out.
+    Once engaged it looks, and sends the held input, at this period, well inside the
+    plant's own watchdog.timeout.
     """
     return max(float(dt), float(timeout) / WATCHDOG_CHECKS)
 
@@ -143,6 +145,7 @@ class FailureInjector(Node):
         self.sync = StepSync(self.mode, ('command',), trigger='command')
         self.last_cmd_wall = None
         self.watchdog_on = False
+        self.watchdog_timer = None      # realtime: a loop timer whose deadline commands move
         self.bad_inputs = 0
         self.error = ''
         if self.standby is None:
@@ -200,8 +203,8 @@ class FailureInjector(Node):
         self.t_start = wall()
         create_timer(self, 1.0, self._diagnostics)
         if self.mode == 'realtime':
-            loop_timer(self, watchdog_period(self.scn.dt, self.g['watchdog.timeout']),
-                       self._watchdog)
+            self.watchdog_timer = loop_timer(
+                self, watchdog_period(self.scn.dt, self.g['watchdog.timeout']), self._watchdog)
 
     # -- per step -----------------------------------------------------------------------------
     def _command(self, msg: ActuatorCommand) -> None:
@@ -238,6 +241,8 @@ class FailureInjector(Node):
     def _apply(self, v: np.ndarray, k: int, publish) -> None:
         """Command ``v`` of step ``k``: watchdog reset, the layer step, ``publish(u)``, events."""
         self.last_cmd_wall = wall()
+        if self.watchdog_timer is not None:     # the next look: when this command is too old
+            self.watchdog_timer.next = self.last_cmd_wall + self.g['watchdog.timeout']
         if self.watchdog_on:
             self.watchdog_on = False
             self._watchdog_event(False)
@@ -515,7 +520,7 @@ class FailureInjector(Node):
     def _watchdog(self) -> None:
         if self.last_cmd_wall is None:
             return
-        if wall() - self.last_cmd_wall > self.g['watchdog.timeout']:
+        if wall() - self.last_cmd_wall >= self.g['watchdog.timeout']:
             if not self.watchdog_on:
                 self.watchdog_on = True
                 self._watchdog_event(True)
