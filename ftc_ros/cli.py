@@ -30,6 +30,7 @@ import sys
 from typing import List, Optional
 
 from .core.codes import MODE_NAMES
+from .nodes import interrupt
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -489,6 +490,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .systems import UnknownSystem
 
     def _term(signum, frame):  # noqa: ARG001 - signal handler signature
+        interrupt.note_terminate()      # (a take it lands in: ftc_ros.launch.interrupted_take)
         raise KeyboardInterrupt
 
     # SIGTERM ends a run like Ctrl-C: the graph is stopped and the bag finalized

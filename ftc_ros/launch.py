@@ -90,6 +90,19 @@ class GraphError(RuntimeError):
     """The node graph could not be started or ended abnormally."""
 
 
+def interrupted_take(exc: BaseException, ctx) -> bool:
+    """Whether a RuntimeError out of a spin is a signal that landed inside a take.
+
+    pybind11 turns a KeyboardInterrupt raised while it converts a message into
+    ``RuntimeError: Unable to convert call argument``. Ctrl-C: rclpy's handler has shut
+    the context down by then. SIGTERM: the context is still ok, but the handler has
+    noted it (:func:`ftc_ros.nodes.interrupt.note_terminate`). Anything else is a real
+    error.
+    """
+    from .nodes import interrupt
+    return isinstance(exc, RuntimeError) and (not ctx.ok() or interrupt.terminated())
+
+
 def executable(name: str) -> str:
     """Path of a node executable as ``ros2 run ftc_ros NAME`` resolves it."""
     from ament_index_python import get_package_prefix
@@ -657,12 +670,12 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
                     graph.proc('plant_sim').wait(5.0)
                 except subprocess.TimeoutExpired:
                     pass
-    except RuntimeError:
-        # Ctrl-C inside a take of any spin here (start-up, standbys, the inject call, the
-        # polls): the KeyboardInterrupt raised while pybind11 converted the message comes
-        # out as "Unable to convert call argument" (seen in CI); rclpy's handler has shut
-        # the context down by then, so it ends the run as Ctrl-C elsewhere does
-        if not ctx.ok():
+    except RuntimeError as exc:
+        # Ctrl-C or SIGTERM inside a take of any spin here (start-up, standbys, the inject
+        # call, the polls): the KeyboardInterrupt raised while pybind11 converted the
+        # message comes out as "Unable to convert call argument" (seen in CI); it ends
+        # the run as the signal elsewhere does
+        if interrupted_take(exc, ctx):
             raise KeyboardInterrupt from None
         raise
     finally:

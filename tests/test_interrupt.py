@@ -117,3 +117,19 @@ def test_loop_timer_keeps_the_rcl_schedule_and_skips_the_deadlines_it_missed():
     raising.fire(raising.next)          # guarded as an rclpy timer of the node is
     assert interrupt.requested()
     interrupt.reset()
+
+
+def test_a_signal_inside_a_launcher_take_ends_the_run_as_the_signal_does():
+    """pybind11's RuntimeError out of a take is Ctrl-C (context down) or a noted SIGTERM."""
+    from ftc_ros.launch import interrupted_take
+    err = RuntimeError('Unable to convert call argument')
+    saved = dict(interrupt._STATE)
+    try:
+        interrupt._STATE['terminated'] = False
+        assert not interrupted_take(err, _Context(True))        # a real error: raised on
+        assert interrupted_take(err, _Context(False))           # Ctrl-C
+        assert not interrupted_take(ValueError('x'), _Context(False))
+        interrupt.note_terminate()
+        assert interrupt.terminated() and interrupted_take(err, _Context(True))    # SIGTERM
+    finally:
+        interrupt._STATE.update(saved)

@@ -669,6 +669,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
     code = 0
 
     def _term(signum, frame):  # noqa: ARG001 - signal handler signature
+        interrupt.note_terminate()
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
@@ -721,11 +722,12 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
                 except (KeyboardInterrupt, ExternalShutdownException):
                     pass
     except Exception:
-        if rclpy.ok():
+        if rclpy.ok() and not interrupt.terminated():
             raise
         # SIGINT: rclpy's C handler shut the context down in the middle of a callback, so
         # a publish raised RCLError before Python's KeyboardInterrupt was delivered (that
-        # one arrives during the clean-up below and is absorbed there)
+        # one arrives during the clean-up below and is absorbed there); SIGTERM inside a
+        # take: pybind11 turned the handler's KeyboardInterrupt into a RuntimeError
         code = 0
     finally:
         _clean_up(nodes)

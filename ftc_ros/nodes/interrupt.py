@@ -21,7 +21,7 @@ from __future__ import annotations
 import inspect
 from typing import Callable
 
-_STATE = {'requested': False}
+_STATE = {'requested': False, 'terminated': False}
 _NO_ARGS = inspect.Signature()
 
 
@@ -33,6 +33,16 @@ def requested() -> bool:
 def reset() -> None:
     """Forget an earlier interruption (a new run in the same process)."""
     _STATE['requested'] = False
+
+
+def note_terminate() -> None:
+    """A SIGTERM handler of the process ran (``ftc-ros``'s: it then raises KeyboardInterrupt)."""
+    _STATE['terminated'] = True
+
+
+def terminated() -> bool:
+    """Whether :func:`note_terminate` was called in this process."""
+    return _STATE['terminated']
 
 
 def guard(context, callback: Callable, kind: str = 'timer') -> Callable:
