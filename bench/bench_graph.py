@@ -23,6 +23,13 @@ directory and ROS domain, and prints:
   ``run ended`` line) and after the run (drain, last checkpoints, the bag's
   close, the exit), plus the launcher process (this one) over the run; CPU per
   step is the run's CPU over its steps (printed with what comes after, too);
+* for every run: the thread wakes a step of each node process (voluntary
+  context switches of all its threads, ``/proc/PID/task/*/status``, over the
+  run), a figure of the graph's design that does not move with the machine;
+* before each realtime run: the CPU of one tick of a bare Python loop
+  sleeping to 200 Hz deadlines in a process of its own (the hour: on this
+  machine kind it moves by about 3x, and so does every CPU figure here; the
+  CPU-per-step floor line states the step in such ticks too);
 * the load average (``/proc/loadavg``) before and after each run, and the
   share of CPU time the hypervisor stole from this VM during it (``steal``,
   /proc/stat): the figures depend on what else the machine, and its host, runs.
@@ -72,6 +79,7 @@ _TICK = os.sysconf('SC_CLK_TCK')
 _START_LINE = re.compile(r'\]: start$', re.M)
 #: the plant's line when its last step is done (the nodes then drain, write and exit)
 _END_LINE = re.compile(r'\]: run ended at step ', re.M)
+_VOLUNTARY = re.compile(r'^voluntary_ctxt_switches:\s+(\d+)', re.M)
 
 
 def loadavg() -> str:
@@ -101,6 +109,61 @@ def proc_cpu(pid, tid: Optional[int] = None) -> Optional[float]:
     if fields[0] in ('Z', 'X'):
         return None                 # a zombie's times may already be folded away
     return (int(fields[11]) + int(fields[12])) / _TICK
+
+
+def proc_wakes(pid) -> Optional[int]:
+    """Voluntary context switches of all threads of a process so far (None once gone).
+
+    Each is a thread going to sleep on a wait (the middleware's receive threads, the
+    executor): a count of the wakes the process paid, which does not depend on how fast
+    the machine is at the hour.
+    """
+    total = 0
+    try:
+        tasks = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return None
+    for tid in tasks:
+        try:
+            text = Path(f'/proc/{pid}/task/{tid}/status').read_text()
+        except OSError:
+            continue                # a thread that just ended
+        m = _VOLUNTARY.search(text)
+        if m:
+            total += int(m.group(1))
+    return total
+
+
+#: a bare loop that sleeps to 200 Hz deadlines: its CPU per tick is what one wake of an
+#: idle process costs here at this hour (run in a process of its own)
+_IDLE_TICK = """
+import sys, time
+seconds, period = float(sys.argv[1]), float(sys.argv[2])
+t0 = time.monotonic(); nxt = t0; n = 0; c0 = time.process_time()
+while nxt - t0 < seconds:
+    nxt += period
+    d = nxt - time.monotonic()
+    if d > 0:
+        time.sleep(d)
+    n += 1
+print((time.process_time() - c0) / n)
+"""
+
+
+def idle_tick_us(seconds: float = 3.0, period: float = 0.005) -> float:
+    """CPU in us of one tick of a bare Python loop sleeping to 200 Hz deadlines.
+
+    On this machine kind it moves by about 3x with the hour (tens of us where a
+    bare-metal host takes a few), and the graph's CPU per step moves with it: printed
+    beside the figures so that a run can be read against the hour it ran in.
+    """
+    import subprocess
+    try:
+        out = subprocess.run([sys.executable, '-c', _IDLE_TICK, str(seconds), str(period)],
+                             capture_output=True, text=True, timeout=seconds + 30)
+        return float(out.stdout.strip()) * 1e6
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return float('nan')
 
 
 def processes_of(by_node: Dict[str, int]) -> Dict[str, int]:
@@ -133,6 +196,8 @@ class CpuMonitor(threading.Thread):
         self.last: Dict[str, float] = {}
         self.at_start: Dict[str, float] = {}
         self.at_end: Dict[str, float] = {}
+        self.wakes_start: Dict[str, int] = {}
+        self.wakes_end: Dict[str, int] = {}
         self.t_end: Optional[float] = None
         self.self_at_start: Optional[float] = None
         self.self_at_end: Optional[float] = None
@@ -163,17 +228,32 @@ class CpuMonitor(threading.Thread):
                 if _logged(logs, _START_LINE):
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
+                    self.wakes_start = self._wakes()
                     self.self_at_start = time.process_time()
             if self.t_start is not None and self.t_end is None:
                 if _logged(logs, _END_LINE):
                     self.t_end = time.monotonic()
                     self.at_end = dict(self.last)
+                    self.wakes_end = self._wakes()
             if self.t_start is not None and self.self_at_end is None and \
                     proc_cpu(self.plant_pid) is None:
                 self.self_at_end = time.process_time()    # the plant has ended the run
             if alive == 0:
                 break
             time.sleep(self.period)
+
+    def _wakes(self) -> Dict[str, int]:
+        out = {}
+        for name, pid in self.pids.items():
+            w = proc_wakes(pid)
+            if w is not None:
+                out[name] = w
+        return out
+
+    def wakes(self) -> Dict[str, int]:
+        """Per node process: its threads' voluntary context switches during the run."""
+        return {n: self.wakes_end[n] - w for n, w in self.wakes_start.items()
+                if n in self.wakes_end}
 
     def table(self) -> Dict[str, tuple]:
         """Per node: (start-up CPU s, run CPU s, CPU s after the run).
@@ -223,6 +303,7 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     base = Path(ctx.name) if ctx else keep / f'{i:02d}_{label}'
     out = base / 'run'
     out.mkdir(parents=True, exist_ok=True)
+    tick = idle_tick_us() if mode == 'realtime' else float('nan')
     mon = CpuMonitor(out)
     la0 = loadavg()
     c0 = cpu_counters()
@@ -243,6 +324,7 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
            'compose': compose, 'load_before': la0,
            'load_after': loadavg(), 'status': metrics.get('status'),
            'message': metrics.get('message', ''), 'run': metrics['run'], 'cpu': mon.table(),
+           'wakes': mon.wakes(), 'idle_tick_us': tick,
            'wall_run': metrics['run']['wall_s_run'], 'steal': steal_share(c0, cpu_counters())}
     if mode == 'realtime':
         fig.update(_realtime_figures(out, scn.dt, metrics))
@@ -284,15 +366,23 @@ def _cpu_lines(fig: dict) -> List[str]:
     wall = max(fig['wall_run'], 1e-9)
     names = [n for n in NODES if n in fig['cpu']] + \
         [n for n in fig['cpu'] if n not in NODES]
+    steps = fig.get('steps') or fig['run'].get('steps') or 0
+    wakes = fig.get('wakes') or {}
     lines = []
     for n in names:
         s0, run, after = fig['cpu'][n]
+        w = f'   {wakes[n] / steps:5.2f} wakes a step' if steps and n in wakes else ''
         lines.append(f'    {n:20s} start-up {s0:6.2f} s   run {run:6.2f} s '
-                     f'({100 * run / wall:5.1f} % of a core)   after the run {after:5.2f} s')
+                     f'({100 * run / wall:5.1f} % of a core)   after the run {after:5.2f} s{w}')
     total = sum(v[1] for v in fig['cpu'].values() if np.isfinite(v[1]))
     lines.append(f'    {"total":20s} {"":17s}run {total:6.2f} s ({100 * total / wall:5.1f} % '
                  f'of a core; {os.cpu_count()} cores)')
-    steps = fig.get('steps') or fig['run'].get('steps') or 0
+    if steps and wakes:
+        lines.append(f'    thread wakes a step (voluntary context switches, all threads of '
+                     f'the nodes): {sum(wakes.values()) / steps:.2f}')
+    if np.isfinite(fig.get('idle_tick_us', np.nan)):
+        lines.append(f'    the hour: an idle 200 Hz tick of a bare Python loop cost '
+                     f'{fig["idle_tick_us"]:.0f} us of CPU just before this run')
     if steps:
         lines.append(f'    CPU per step (the nodes, all summed; start to the last step): '
                      f'{1e3 * node_cpu_per_step(fig):.2f} ms; with what they do after the '
@@ -457,8 +547,11 @@ def print_floors(lock: List[dict], rts: List[dict]) -> None:
             print(f'  realtime five processes 200 Hz missed <= 1 %: {100 * mf:.2f} % '
                   f'({_verdict(mf <= 0.01)})')
             cps = node_cpu_per_step(f)
+            tick = f.get('idle_tick_us', np.nan)
+            hour = (f'; {1e6 * cps / tick:.0f} idle ticks of the hour, {tick:.0f} us each'
+                    if np.isfinite(tick) and tick > 0 else '')
             print(f'  CPU per step, five processes, 200 Hz <= 1.5 ms: {1e3 * cps:.2f} ms '
-                  f'({_verdict(cps <= 1.5e-3)})')
+                  f'({_verdict(cps <= 1.5e-3)}{hour})')
         if f['compose'] and abs(hz - 500.0) < 1e-6:
             print(f'  realtime composed 500 Hz missed <= 1 %: {100 * mf:.2f} % '
                   f'({_verdict(mf <= 0.01)})')
