@@ -363,11 +363,7 @@ class BagRecorder(Node):
                 empty = 0
             else:
                 empty += 1
-                # nothing queued now: a take that found nothing (polled: this one; the
-                # executor wakes for nothing else, so a spin lasts its whole 2 ms and two
-                # empty ones in a row are rare while the run goes on), or two idle spins
-                if empty >= (1 if self.polled is not None else 2) and \
-                        time.monotonic() - t0 >= 0.5:
+                if empty >= 2 and time.monotonic() - t0 >= 0.5:
                     why = 'caught up'
                     break
         cut = why in ('second signal', 'timeout')
