@@ -58,8 +58,7 @@ from ..foxglove import from_params as foxglove_from_params
 from ..foxglove import schema as foxglove_schema
 from ..params import Field, ParamsError, validate
 from . import intra
-from .common import (Diagnostics, ReadyReporter, create_timer, declare_schema, loop_timer,
-                     run_node)
+from .common import Diagnostics, ReadyReporter, create_timer, declare_schema, run_node
 from .checkpoint import CHECKPOINTED, checkpoint_topic
 from .polled import PolledSubscriptions
 
@@ -178,8 +177,8 @@ class BagRecorder(Node):
         self.discovery_timer = create_timer(self, 0.1, self._discover)
         self._discover()
         self.flush_timer = create_timer(self, self.flush_period, self._flush)
-        if self.polled is not None:     # run by the spin loop: one wake a take, no timer thread
-            self.poll_timer = loop_timer(self, self.poll_period, self.polled.take_all)
+        if self.polled is not None:
+            self.poll_timer = create_timer(self, self.poll_period, self.polled.take_all)
         self.diag = Diagnostics(self)
         self.diag_timer = create_timer(self, 1.0, self._diagnostics)
         self.ready = ReadyReporter(self, 'bag_recorder')

@@ -26,7 +26,6 @@ input it integrated over each step.
 from __future__ import annotations
 
 import json
-import time
 from typing import Dict, List, Optional
 
 import numpy as np
@@ -43,7 +42,6 @@ from ..core.system import PLANT_OK
 from ..core.timebase import steps_for
 from ..params import ParamsError
 from ..systems import system_of
-from . import intra
 from . import ros2_control as r2c
 from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, create_timer,
                      events_qos, finite_vector, float_array, graph_parameters, loop_timer,
@@ -51,7 +49,6 @@ from .common import (Diagnostics, StartGate, check_graph_scenario, control_qos, 
 from .checkpoint import Checkpointer
 from .driver import READY, StepSync
 from .intra import create_publisher, create_subscription
-from .polled import PolledSubscriptions
 
 
 def message_class(msgtype: str):
@@ -139,18 +136,9 @@ class PlantSim(Node):
         # the system's extra topics for viewers (RViz, Foxglove), e.g. joint states
         self.viewers = [(create_publisher(self, message_class(vt.msgtype), vt.topic, 10), vt.build)
                         for vt in viewer_topics]
-        self.polled = None
-        if self.r2c is None and self.mode == 'realtime' and not intra.composed():
-            # realtime alone: the applied inputs are taken at each tick (nodes/polled.py),
-            # with the time the middleware received them; no wake of this process for them
-            self.polled = PolledSubscriptions(self)
-            self.polled.add(ActuatorCommand, 'actuators/applied', qos, self._applied_polled,
-                            raw=False)
-            self.sub = None
-        elif self.r2c is None:
+        if self.r2c is None:
             self.sub = create_subscription(self, ActuatorCommand, 'actuators/applied',
                                            self._applied, qos)
-        if self.r2c is None:
             # sensor faults from ~/inject (under ros2_control the controller reads
             # joint_states: the injector refuses them there)
             create_subscription(self, FailureEvent, 'sensors/requests', self._sensor_request,
@@ -337,11 +325,7 @@ class PlantSim(Node):
                 return
             self._publish_state()
 
-    def _applied_polled(self, msg: ActuatorCommand, received_ns: int) -> None:
-        """An applied input taken at a tick: its receive time on the wall() clock."""
-        self._applied(msg, wall() - max(0, time.time_ns() - received_ns) / 1e9)
-
-    def _applied(self, msg: ActuatorCommand, received: Optional[float] = None) -> None:
+    def _applied(self, msg: ActuatorCommand) -> None:
         if self.finished or not self.gate.started:
             return
         verdict, _ = self.sync.offer('applied', msg.step, None, self.plant.k)
@@ -363,14 +347,11 @@ class PlantSim(Node):
                                    f'non-finite entry (step {msg.step})',
                                    throttle_duration_sec=1.0)
             return
-        self._take_input(u, msg.step, received)
+        self._take_input(u, msg.step)
 
-    def _take_input(self, u: np.ndarray, k: int, received: Optional[float] = None) -> None:
-        """Realtime: hold input ``u``, the answer to state ``k`` (latency, watchdog reset).
-
-        ``received``: when it came (wall()); None: now.
-        """
-        now = wall() if received is None else received
+    def _take_input(self, u: np.ndarray, k: int) -> None:
+        """Realtime: hold input ``u``, the answer to state ``k`` (latency, watchdog reset)."""
+        now = wall()
         self.u = u
         self.u_wall = now
         if k in self.pub_wall:
@@ -413,8 +394,6 @@ class PlantSim(Node):
     def _tick(self) -> None:
         if self.finished:
             return
-        if self.polled is not None:
-            self.polled.take_all()      # the applied inputs that came since the last tick
         k = self.plant.k
         # a period is missed when its tick comes without the applied input of its step, or
         # when the tick does not come at all: the timer skips periods it is too late for
@@ -453,9 +432,6 @@ class PlantSim(Node):
                     'skipped_periods': self.skipped}
             with open(path, 'w') as fh:
                 json.dump(data, fh)
-        if self.polled is not None:
-            self.polled.destroy()       # not the node's to destroy (nodes/polled.py)
-            self.polled = None
 
     def linger(self, executor) -> None:
         """After the end, keep serving briefly so late subscribers get the final state."""

@@ -4,13 +4,11 @@ An rclpy subscription hands each message to the executor, which wakes the node's
 thread for it: in the five-process realtime graph the recorder takes about six
 messages a step, and each wake costs a context switch (tens of microseconds of CPU on
 this machine kind, more on a busy host). A recorder needs the messages, not their
-moment, and so does the realtime plant, which uses the newest applied input at its
-next tick: :class:`PolledSubscriptions` creates rcl subscriptions of the node that the
+moment: :class:`PolledSubscriptions` creates rcl subscriptions of the node that the
 executor does not know of (rclpy's own ``_rclpy.Subscription``, as
 ``Node.create_subscription`` builds it, without registering it in the node's
 callback group), and :meth:`take_all` takes whatever each holds, with the time the
-middleware received it (``received_timestamp``), from a timer of the node (the
-recorder's poll, the plant's tick).
+middleware received it (``received_timestamp``), from a timer of the node.
 
 The subscriptions are the node's in the ROS graph (``ros2 node info`` lists them,
 publishers match them as any other). What waits between two takes is held by the
@@ -35,25 +33,20 @@ class PolledSubscriptions:
 
     def __init__(self, node: Node):
         self.node = node
-        self.subs: List[Tuple[object, type, Callable[[object, int], None], bool]] = []
+        self.subs: List[Tuple[object, type, Callable[[bytes, int], None]]] = []
 
-    def add(self, msg_type, topic: str, qos, callback: Callable[[object, int], None],
-            raw: bool = True) -> None:
-        """Subscribe ``topic``; ``callback(data, received_ns)`` gets each message.
-
-        ``data``: its bytes, or (``raw`` false) the message. ``received_ns``: when the
-        middleware received it, in ns of the system clock (``time.time_ns``).
-        """
+    def add(self, msg_type, topic: str, qos, callback: Callable[[bytes, int], None]) -> None:
+        """Subscribe ``topic``; ``callback(data, received_ns)`` gets each message's bytes."""
         check_is_valid_msg_type(msg_type)        # imports the type support
         with self.node.handle:
             handle = _rclpy.Subscription(self.node.handle, msg_type, topic,
                                          qos.get_c_qos_profile(), None)
-        self.subs.append((handle, msg_type, callback, raw))
+        self.subs.append((handle, msg_type, callback))
 
     def publisher_count(self, name: str) -> int:
         """Publishers matched by the subscriptions of the resolved topic ``name``."""
         total = 0
-        for handle, *_ in self.subs:
+        for handle, _, _ in self.subs:
             with handle:
                 if handle.get_topic_name() == name:
                     total += handle.get_publisher_count()
@@ -62,10 +55,10 @@ class PolledSubscriptions:
     def take_all(self) -> int:
         """Take what every subscription holds, in turn; returns the number of messages."""
         n = 0
-        for handle, msg_type, callback, raw in self.subs:
+        for handle, msg_type, callback in self.subs:
             for _ in range(TAKE_MAX):
                 with handle:
-                    got = handle.take_message(msg_type, raw)
+                    got = handle.take_message(msg_type, True)
                 if got is None:
                     break
                 callback(got[0], got[1]['received_timestamp'])
@@ -74,6 +67,6 @@ class PolledSubscriptions:
 
     def destroy(self) -> None:
         """Destroy the subscriptions (before the node)."""
-        for handle, *_ in self.subs:
+        for handle, _, _ in self.subs:
             handle.destroy_when_not_in_use()
         self.subs = []
