@@ -38,6 +38,7 @@ from .core.timebase import steps_for
 from .progress import Progress
 from .core.codes import MODE_NAMES
 from .core.result import STATUS_DIVERGED, STATUS_ERROR, STATUS_OK, RunResult
+from .nodes import interrupt
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.1
@@ -93,14 +94,10 @@ class GraphError(RuntimeError):
 def interrupted_take(exc: BaseException, ctx) -> bool:
     """Whether a RuntimeError out of a spin is a signal that landed inside a take.
 
-    pybind11 turns a KeyboardInterrupt raised while it converts a message into
-    ``RuntimeError: Unable to convert call argument``. Ctrl-C: rclpy's handler has shut
-    the context down by then. SIGTERM: the context is still ok, but the handler has
-    noted it (:func:`ftc_ros.nodes.interrupt.note_terminate`). Anything else is a real
-    error.
+    A signal's tail as :func:`ftc_ros.nodes.interrupt.signal_ended` tells it; anything
+    else is a real error.
     """
-    from .nodes import interrupt
-    return isinstance(exc, RuntimeError) and (not ctx.ok() or interrupt.terminated())
+    return isinstance(exc, RuntimeError) and interrupt.signal_ended(ctx)
 
 
 def executable(name: str) -> str:

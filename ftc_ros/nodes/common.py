@@ -722,7 +722,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
                 except (KeyboardInterrupt, ExternalShutdownException):
                     pass
     except Exception:
-        if rclpy.ok() and not interrupt.terminated():
+        if not interrupt.signal_ended(rclpy.get_default_context()):
             raise
         # SIGINT: rclpy's C handler shut the context down in the middle of a callback, so
         # a publish raised RCLError before Python's KeyboardInterrupt was delivered (that

@@ -45,6 +45,17 @@ def terminated() -> bool:
     return _STATE['terminated']
 
 
+def signal_ended(context) -> bool:
+    """Whether an error raised now is the tail of a signal, not a failure.
+
+    Ctrl-C: rclpy's handler has shut ``context`` down. SIGTERM: the context is still
+    ok, but the handler noted it (:func:`note_terminate`); pybind11 turns the
+    KeyboardInterrupt the handler raises inside a take into ``RuntimeError: Unable to
+    convert call argument``.
+    """
+    return not context.ok() or _STATE['terminated']
+
+
 def guard(context, callback: Callable, kind: str = 'timer') -> Callable:
     """``callback`` wrapped for a 'timer', a 'subscription' or a 'service' (``kind``).
 
