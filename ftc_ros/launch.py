@@ -42,6 +42,8 @@ from .nodes import interrupt
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.1
+#: how long a process that outlived its stop gets to dump its stacks before SIGKILL (s)
+STACK_DUMP_WAIT_S = 1.0
 #: most spin_once calls of one poll of the launcher's node (each takes one message)
 POLL_MAX_CALLS = 200
 #: how long the launcher waits for every node to report its endpoints matched (kernels are
@@ -154,6 +156,8 @@ class Graph:
         self.args: Dict[str, List[str]] = {}
         self.out = out
         self.zygote = None
+        #: processes that did not stop in time (stop): what their logs said of it
+        self.hung: Dict[str, str] = {}
         #: node name -> the process it runs in (a process of its own, or the container)
         self.proc_of: Dict[str, str] = {}
         self.env = graph_env(domain_id)
@@ -310,8 +314,27 @@ class Graph:
             try:
                 codes[name] = p.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                p.kill()
+                self.hung[name] = self._dump_and_kill(name, p, sig, timeout)
                 codes[name] = p.wait()
+
+    def _dump_and_kill(self, name: str, p, sig, timeout: float) -> str:
+        """A process that outlived its stop: its threads' stacks into its log, then SIGKILL.
+
+        The nodes dump every thread's Python stack on SIGUSR1 (:func:`ftc_ros.nodes.common.
+        run_nodes`, ``faulthandler``, which needs no GIL); returns what is logged of it.
+        """
+        try:
+            p.send_signal(signal.SIGUSR1)
+            p.wait(STACK_DUMP_WAIT_S)
+        except subprocess.TimeoutExpired:
+            pass
+        p.kill()
+        p.wait()
+        text = (f'{name} did not exit within {timeout:.0f} s of {signal.Signals(sig).name}: '
+                f'SIGKILLed; the end of its log (the stacks it dumped on SIGUSR1 first):\n'
+                f'{self.log_tail(name, 60)}')
+        print(text, file=sys.stderr, flush=True)
+        return text
 
 
 #: the parallel-list schedules a scenario may hold: (prefix, the key naming the targets)
@@ -692,7 +715,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     res.status = status if status != STATUS_OK else res.status
     res.message = message or res.message
     if mode == 'lockstep' and state['end'] is not None:
-        check_bag_complete(res, state['end'][1])
+        check_bag_complete(res, state['end'][1], out / 'bag', graph.proc_of['bag_recorder'])
     if mode == 'realtime' and timing_file.exists():
         res.timing = json.loads(timing_file.read_text())
     from .report import write_report
@@ -701,7 +724,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
     metrics = write_report(res, out / 'report', baselines=base or None,
                            thresholds={'recovery': scn.recovery_threshold})
     run_info = {'mode': mode, 'composed': bool(compose), 'domain_id': domain_id,
-                'exit_codes': codes,
+                'exit_codes': codes, 'hung_at_stop': graph.hung,
                 'wall_s_total': wall_total, 'wall_s_run': t_run,
                 'steps': int(res.steps), 'steps_per_s': res.steps / max(t_run, 1e-9),
                 'injected_by_service': injected, 'shm_files_removed': len(shm_cleaned)}
@@ -760,16 +783,39 @@ def warm_up(node, spin: Callable[[], None], labels: set) -> float:
     return time.monotonic() - t0
 
 
-def check_bag_complete(res: RunResult, plant_steps: int) -> None:
+#: the topics a lockstep bag holds every step of (what result_from_bag pairs by step)
+STEP_TOPICS = ('plant/state', 'actuators/applied', 'actuators/command', 'reference/state')
+
+
+def check_bag_complete(res: RunResult, plant_steps: int, bag: Optional[Path] = None,
+                       log: str = 'bag_recorder') -> None:
     """Lockstep: the plant ran steps 0 .. plant_steps-1; a bag holding fewer lost its end.
 
     Such a result is marked STATUS_ERROR with a message saying how much is there (a
-    run that is otherwise ok must not report ok on a truncated record).
+    run that is otherwise ok must not report ok on a truncated record) and, given the
+    ``bag``, which topics lack which steps; ``log``: the recorder's process (its log).
     """
     if res.status == STATUS_OK and res.steps < plant_steps:
         res.status = STATUS_ERROR
         res.message = (f'the bag holds steps 0..{res.steps - 1} of the {plant_steps} the '
-                       f'plant ran (see logs/bag_recorder.log)')
+                       f'plant ran (see logs/{log}.log)')
+        if bag is not None:
+            res.message += '; ' + missing_steps(bag, plant_steps)
+
+
+def missing_steps(bag: Path, plant_steps: int) -> str:
+    """Which of :data:`STEP_TOPICS` lack which of the steps 0 .. plant_steps-1, in words."""
+    import numpy as np
+
+    from .bag import contract_columns
+    cols = contract_columns(Path(bag))
+    parts = []
+    for rel in STEP_TOPICS:
+        have = np.unique(cols[rel][0]['step']) if rel in cols else np.zeros(0, np.int64)
+        gone = np.setdiff1d(np.arange(plant_steps), have)
+        if len(gone):
+            parts.append(f'{rel} lacks {len(gone)} (the first {gone[0]}, the last {gone[-1]})')
+    return ', '.join(parts) or f'every topic holds steps 0..{plant_steps - 1}'
 
 
 def demo(out: Optional[str]) -> int:

@@ -380,9 +380,12 @@ def test_a_lockstep_bag_that_lost_its_end_is_never_reported_ok(tmp_path):
     check_bag_complete(whole, K)
     assert whole.status == 'ok', whole.message
     short = result_from_bag(path, scn, 'lockstep')
-    check_bag_complete(short, K + 3)                # the plant ran 3 steps the bag lacks
+    check_bag_complete(short, K + 3, path)          # the plant ran 3 steps the bag lacks
     assert short.status == 'error'
     assert f'steps 0..{K - 1} of the {K + 3}' in short.message
+    # which topics lack which steps (the bag holds 0..K: its last state is the FINISHED one)
+    for rel in ('plant/state', 'actuators/applied', 'actuators/command', 'reference/state'):
+        assert f'{rel} lacks 2 (the first {K + 1}, the last {K + 2})' in short.message
 
 
 def _graph_like_bag(path, end_status):

@@ -50,7 +50,8 @@ def test_composed_lockstep_is_bit_identical_to_offline(tmp_path, domain_id, comp
     run = json.loads((out / 'run.json').read_text())
     assert run['composed'] is True
     assert set(run['exit_codes']) == {'graph_container'}       # the recorder composed too
-    assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
+    assert all(code == 0 for code in run['exit_codes'].values()), (run['exit_codes'],
+                                                                    run['hung_at_stop'])
     assert [(f.actuator, f.t, f.source) for f in graph.failures] == [
         ('u12', 5.0, 'schedule'), ('u21', 12.0, 'service')]
 

@@ -226,7 +226,8 @@ def test_lockstep_graph_is_bit_identical_to_offline(system, lockstep_run):
     assert_bit_identical(graph, off, s.dt)
     assert [(f.actuator, f.t, f.source) for f in graph.failures] == [('u12', 2.0, 'service')]
     run = json.loads((lockstep_run / 'run.json').read_text())
-    assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
+    assert all(code == 0 for code in run['exit_codes'].values()), (run['exit_codes'],
+                                                                    run['hung_at_stop'])
 
 
 def test_report_of_the_lockstep_bag_writes_figures(lockstep_run, tmp_path):

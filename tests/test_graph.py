@@ -51,7 +51,8 @@ def test_lockstep_graph_is_bit_identical_to_offline(tmp_path, domain_id):
     assert run['injected_by_service'][0]['actuator'] == 'u21'
     assert [(f.actuator, f.t, f.source) for f in graph.failures] == [
         ('u12', 5.0, 'schedule'), ('u21', 12.0, 'service')]
-    assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
+    assert all(code == 0 for code in run['exit_codes'].values()), (run['exit_codes'],
+                                                                    run['hung_at_stop'])
     metrics = json.loads((out / 'report' / 'metrics.json').read_text())
     assert metrics['status'] == 'ok' and metrics['mode'] == 'lockstep'
 

@@ -133,3 +133,58 @@ def test_a_signal_inside_a_launcher_take_ends_the_run_as_the_signal_does():
         assert interrupt.terminated() and interrupted_take(err, _Context(True))    # SIGTERM
     finally:
         interrupt._STATE.update(saved)
+
+
+# a node whose clean-up never ends (the SIGINT that stops it is ignored by then)
+HANGING = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from rclpy.node import Node
+    from ftc_ros.nodes.common import create_timer, run_nodes
+
+    marker = Path(sys.argv[1])
+
+    class Hangs(Node):
+        def __init__(self):
+            super().__init__('hangs_at_the_end')
+            create_timer(self, 0.01, marker.touch)
+
+        def on_shutdown(self):
+            hang_in_on_shutdown()
+
+    def hang_in_on_shutdown():
+        while True:
+            time.sleep(0.05)
+
+    raise SystemExit(run_nodes([Hangs], sys.argv[:1]))
+""")
+
+
+def test_a_node_that_outlives_its_stop_dumps_its_stacks_into_its_log_before_sigkill(
+        tmp_path, domain_id):
+    """The launcher's stop: SIGINT, then (time out) SIGUSR1 for the stacks, then SIGKILL."""
+    from ftc_ros.launch import Graph
+    marker, log = tmp_path / 'spinning', tmp_path / 'hanger.log'
+    with log.open('w') as out:
+        p = subprocess.Popen([sys.executable, '-c', HANGING, str(marker)], stdout=out,
+                             stderr=subprocess.STDOUT)
+    try:
+        t_end = time.monotonic() + 60
+        while not marker.exists() and p.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert marker.exists(), log.read_text()
+        graph = Graph.__new__(Graph)        # the stop alone, on this one process
+        graph.procs, graph.logs, graph.proc_of, graph.hung = \
+            {'hanger': p}, {'hanger': log}, {}, {}
+        codes = {}
+        graph._stop_group(['hanger'], signal.SIGINT, 2.0, codes)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert codes == {'hanger': -signal.SIGKILL}
+    said = graph.hung['hanger']
+    assert 'hanger did not exit within 2 s of SIGINT: SIGKILLed' in said, said
+    # faulthandler's dump: the main thread's stack, innermost first, in the log
+    assert 'most recent call first' in said and 'in hang_in_on_shutdown' in said, said
+

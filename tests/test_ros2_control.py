@@ -426,7 +426,8 @@ def test_arms_realtime_ros2_control_tracks_like_offline(tmp_path, own_domain, co
     cmds = sum(1 for _ in read_messages(out / 'bag', ['/effort_controller/commands']))
     assert cmds > 0.95 * off.steps
     run = json.loads((out / 'run.json').read_text())
-    assert all(code == 0 for code in run['exit_codes'].values()), run['exit_codes']
+    assert all(code == 0 for code in run['exit_codes'].values()), (run['exit_codes'],
+                                                                    run['hung_at_stop'])
 
 
 def test_arms_ros2_control_graph_as_five_processes(tmp_path, own_domain, compiled_kernels):

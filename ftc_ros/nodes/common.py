@@ -8,6 +8,7 @@ registry :mod:`ftc_ros.systems`), build the one role object they run
 from __future__ import annotations
 
 import array
+import faulthandler
 import math
 import os
 import signal
@@ -673,6 +674,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
+    # a process that does not stop is sent SIGUSR1 before SIGKILL (the launcher's stop):
+    # every thread's Python stack goes to stderr (the node's log), GIL or not
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     interrupt.reset()
     _LOOP_TIMERS.clear()
     bus = intra.begin(intra_process and len(factories) > 1, len(factories))
