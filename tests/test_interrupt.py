@@ -188,3 +188,38 @@ def test_a_node_that_outlives_its_stop_dumps_its_stacks_into_its_log_before_sigk
     # faulthandler's dump: the main thread's stack, innermost first, in the log
     assert 'most recent call first' in said and 'in hang_in_on_shutdown' in said, said
 
+
+# a node whose timer raises what pybind11 makes of a SIGTERM landing inside a take
+TAKE_INTERRUPTED = textwrap.dedent("""
+    import sys
+    from pathlib import Path
+    from rclpy.node import Node
+    from ftc_ros.nodes import interrupt
+    from ftc_ros.nodes.common import create_timer, run_nodes
+
+    drained = Path(sys.argv[1])
+
+    class Recorder(Node):
+        def __init__(self):
+            super().__init__('drains_after_a_signal')
+            create_timer(self, 0.01, self._take)
+
+        def _take(self):
+            interrupt.note_terminate()      # what the SIGTERM handler does first
+            raise RuntimeError('Unable to convert call argument')
+
+        def drain(self, executor):
+            drained.write_text('drained')
+
+    raise SystemExit(run_nodes([Recorder], sys.argv[:1]))
+""")
+
+
+def test_a_sigterm_inside_a_take_still_drains_the_recorder(tmp_path, domain_id):
+    """That RuntimeError ends the node as the signal does: exit 0, after the drain."""
+    drained = tmp_path / 'drained'
+    proc = subprocess.run([sys.executable, '-c', TAKE_INTERRUPTED, str(drained)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert drained.exists(), proc.stdout + proc.stderr
+

@@ -719,23 +719,30 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         code = return_code
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
-        for node in nodes:
-            if hasattr(node, 'drain') and rclpy.ok():
-                try:
-                    node.drain(executor)
-                except (KeyboardInterrupt, ExternalShutdownException):
-                    pass
+        _drain(nodes, executor)
     except Exception:
         if not interrupt.signal_ended(rclpy.get_default_context()):
             raise
         # SIGINT: rclpy's C handler shut the context down in the middle of a callback, so
         # a publish raised RCLError before Python's KeyboardInterrupt was delivered (that
         # one arrives during the clean-up below and is absorbed there); SIGTERM inside a
-        # take: pybind11 turned the handler's KeyboardInterrupt into a RuntimeError
+        # take: pybind11 turned the handler's KeyboardInterrupt into a RuntimeError, and
+        # the context still runs: drain as for the signal itself
         code = 0
+        _drain(nodes, executor)
     finally:
         _clean_up(nodes)
     return code
+
+
+def _drain(nodes: Sequence[Node], executor) -> None:
+    """After a signal: each node that drains (the recorder) takes what is queued."""
+    for node in nodes:
+        if hasattr(node, 'drain') and rclpy.ok():
+            try:
+                node.drain(executor)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                pass
 
 
 def _clean_up(nodes: Sequence[Node]) -> None:
