@@ -223,3 +223,30 @@ def test_a_sigterm_inside_a_take_still_drains_the_recorder(tmp_path, domain_id):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert drained.exists(), proc.stdout + proc.stderr
 
+
+def test_after_a_sigint_the_clean_up_waits_for_rclpys_shutdown_only_where_one_comes():
+    """The SIGINT shutdown comes from rclpy's signal thread: clean-up must not race it."""
+    import threading
+
+    class Later(_Context):
+        def __init__(self, after_s):
+            super().__init__(True)
+            threading.Timer(after_s, lambda: setattr(self, '_ok', False)).start()
+
+    saved = dict(interrupt._STATE)
+    old = signal.getsignal(signal.SIGINT)
+    try:
+        interrupt._STATE['terminated'] = False
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        waited = interrupt.await_sigint_shutdown(Later(0.2))
+        assert 0.2 <= waited < 0.9, waited                      # until the context is down
+        assert interrupt.await_sigint_shutdown(_Context(False)) < 0.01
+        assert 0.05 <= interrupt.await_sigint_shutdown(_Context(True), 0.05) < 0.5  # bounded
+        signal.signal(signal.SIGINT, lambda *_: None)             # the recorder's own handler
+        assert interrupt.await_sigint_shutdown(_Context(True)) == 0.0
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        interrupt.note_terminate()                                # SIGTERM: no rclpy shutdown
+        assert interrupt.await_sigint_shutdown(_Context(True)) == 0.0
+    finally:
+        signal.signal(signal.SIGINT, old)
+        interrupt._STATE.update(saved)

@@ -719,6 +719,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         code = return_code
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
+        interrupt.await_sigint_shutdown(rclpy.get_default_context())
         _drain(nodes, executor)
     except Exception:
         if not interrupt.signal_ended(rclpy.get_default_context()):

@@ -23,6 +23,8 @@ from typing import Callable
 
 _STATE = {'requested': False, 'terminated': False}
 _NO_ARGS = inspect.Signature()
+#: the longest a node waits for rclpy's SIGINT shutdown before its clean-up (s)
+SIGINT_SHUTDOWN_WAIT_S = 1.0
 
 
 def requested() -> bool:
@@ -54,6 +56,27 @@ def signal_ended(context) -> bool:
     convert call argument``.
     """
     return not context.ok() or _STATE['terminated']
+
+
+def await_sigint_shutdown(context, timeout_s: float = SIGINT_SHUTDOWN_WAIT_S) -> float:
+    """After a KeyboardInterrupt: wait until rclpy's SIGINT handler has shut ``context`` down.
+
+    rclpy's handler raises the KeyboardInterrupt at once but shuts the context down from
+    another thread (its deferred signal thread); on a loaded machine the main thread can
+    then reach its clean-up (publish, destroy the node, ``rclpy.shutdown``) while
+    ``rcl_shutdown`` still runs there, which rcl does not make safe (ros2/rclpy#1352).
+    Waits only where that shutdown will come: not after a SIGTERM (this process's own
+    handler, :func:`note_terminate`), nor where SIGINT has a handler other than Python's
+    default (the bag recorder's own). Returns the seconds waited (at most ``timeout_s``).
+    """
+    import signal
+    import time
+    if _STATE['terminated'] or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        return 0.0
+    t0 = time.monotonic()
+    while context.ok() and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.001)
+    return time.monotonic() - t0
 
 
 def guard(context, callback: Callable, kind: str = 'timer') -> Callable:
