@@ -42,8 +42,10 @@ from .nodes import interrupt
 
 #: the run loop's polling period (s): end of run and controller errors are seen this late
 POLL_S = 0.1
-#: how long a process that outlived its stop gets to dump its stacks before SIGKILL (s)
+#: how long a process that outlived its stop gets to dump its stacks (s)
 STACK_DUMP_WAIT_S = 1.0
+#: then how long SIGTERM gets to end a process that outlived its SIGINT, before SIGKILL (s)
+TERM_WAIT_S = 5.0
 #: most spin_once calls of one poll of the launcher's node (each takes one message)
 POLL_MAX_CALLS = 200
 #: how long the launcher waits for every node to report its endpoints matched (kernels are
@@ -288,7 +290,7 @@ class Graph:
             return ''
 
     def stop(self, timeout: float = 15.0) -> Dict[str, int]:
-        """Stop the nodes, then the recorder; SIGKILL what outlives its time; exit codes.
+        """Stop the nodes, then the recorder; escalate on what outlives its time; exit codes.
 
         The nodes get SIGINT and, on their way out, wait (up to 2 s) until the recorder
         has acknowledged what they published; only once they are gone does the recorder
@@ -318,20 +320,34 @@ class Graph:
                 codes[name] = p.wait()
 
     def _dump_and_kill(self, name: str, p, sig, timeout: float) -> str:
-        """A process that outlived its stop: its threads' stacks into its log, then SIGKILL.
+        """A process that outlived its stop: its stacks into its log, SIGTERM, then SIGKILL.
 
         The nodes dump every thread's Python stack on SIGUSR1 (:func:`ftc_ros.nodes.common.
-        run_nodes`, ``faulthandler``, which needs no GIL); returns what is logged of it.
+        run_nodes`, ``faulthandler``, which needs no GIL). Past a SIGINT, SIGTERM comes next
+        (as ``ros2 launch`` escalates): its handler interrupts a clean-up that waits in
+        Python, and the rest of the clean-up runs; a wait inside C code does not see it, and
+        SIGKILL ends it ``TERM_WAIT_S`` later. Returns what is logged of it.
         """
-        try:
-            p.send_signal(signal.SIGUSR1)
-            p.wait(STACK_DUMP_WAIT_S)
-        except subprocess.TimeoutExpired:
-            pass
-        p.kill()
-        p.wait()
+        def wait(seconds: float) -> bool:
+            try:
+                p.wait(seconds)
+                return True
+            except subprocess.TimeoutExpired:
+                return False
+        p.send_signal(signal.SIGUSR1)
+        ended = wait(STACK_DUMP_WAIT_S)
+        how = f'ended on SIGUSR1 (code {p.returncode})'
+        if not ended and sig != signal.SIGTERM:
+            p.send_signal(signal.SIGTERM)
+            ended = wait(TERM_WAIT_S)
+            how = f'exited with code {p.returncode} on SIGTERM'
+        if not ended:
+            p.kill()
+            p.wait()
+            how = 'SIGKILLed' if sig == signal.SIGTERM else \
+                f'SIGKILLed ({TERM_WAIT_S:.0f} s after SIGTERM)'
         text = (f'{name} did not exit within {timeout:.0f} s of {signal.Signals(sig).name}: '
-                f'SIGKILLed; the end of its log (the stacks it dumped on SIGUSR1 first):\n'
+                f'{how}; the end of its log (the stacks it dumped on SIGUSR1 first):\n'
                 f'{self.log_tail(name, 60)}')
         print(text, file=sys.stderr, flush=True)
         return text

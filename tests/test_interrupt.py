@@ -135,14 +135,15 @@ def test_a_signal_inside_a_launcher_take_ends_the_run_as_the_signal_does():
         interrupt._STATE.update(saved)
 
 
-# a node whose clean-up never ends (the SIGINT that stops it is ignored by then)
+# a node whose clean-up never ends (the SIGINT that stops it is ignored by then): in a wait
+# that SIGTERM's KeyboardInterrupt ends ('python'), or one deaf to it as well ('deaf')
 HANGING = textwrap.dedent("""
     import sys, time
     from pathlib import Path
     from rclpy.node import Node
     from ftc_ros.nodes.common import create_timer, run_nodes
 
-    marker = Path(sys.argv[1])
+    marker, deaf = Path(sys.argv[1]), sys.argv[2] == 'deaf'
 
     class Hangs(Node):
         def __init__(self):
@@ -154,19 +155,31 @@ HANGING = textwrap.dedent("""
 
     def hang_in_on_shutdown():
         while True:
-            time.sleep(0.05)
+            try:
+                time.sleep(0.05)
+            except KeyboardInterrupt:
+                if not deaf:
+                    raise
 
     raise SystemExit(run_nodes([Hangs], sys.argv[:1]))
 """)
 
 
-def test_a_node_that_outlives_its_stop_dumps_its_stacks_into_its_log_before_sigkill(
-        tmp_path, domain_id):
-    """The launcher's stop: SIGINT, then (time out) SIGUSR1 for the stacks, then SIGKILL."""
+@pytest.mark.parametrize('hang, sig, code, how', [
+    ('python', signal.SIGINT, 0, 'exited with code 0 on SIGTERM'),
+    ('deaf', signal.SIGINT, -signal.SIGKILL, 'SIGKILLed (5 s after SIGTERM)'),
+    ('deaf', signal.SIGTERM, -signal.SIGKILL, 'SIGKILLed;'),
+])
+def test_a_node_that_outlives_its_stop_dumps_its_stacks_then_gets_sigterm_then_sigkill(
+        tmp_path, domain_id, hang, sig, code, how):
+    """The launcher's stop: signal, time out, SIGUSR1 (stacks), SIGTERM, SIGKILL.
+
+    SIGTERM only after a SIGINT: it ends a wait in Python, and the rest of the clean-up runs.
+    """
     from ftc_ros.launch import Graph
     marker, log = tmp_path / 'spinning', tmp_path / 'hanger.log'
     with log.open('w') as out:
-        p = subprocess.Popen([sys.executable, '-c', HANGING, str(marker)], stdout=out,
+        p = subprocess.Popen([sys.executable, '-c', HANGING, str(marker), hang], stdout=out,
                              stderr=subprocess.STDOUT)
     try:
         t_end = time.monotonic() + 60
@@ -177,14 +190,14 @@ def test_a_node_that_outlives_its_stop_dumps_its_stacks_into_its_log_before_sigk
         graph.procs, graph.logs, graph.proc_of, graph.hung = \
             {'hanger': p}, {'hanger': log}, {}, {}
         codes = {}
-        graph._stop_group(['hanger'], signal.SIGINT, 2.0, codes)
+        graph._stop_group(['hanger'], sig, 2.0, codes)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert codes == {'hanger': -signal.SIGKILL}
+    assert codes == {'hanger': code}
     said = graph.hung['hanger']
-    assert 'hanger did not exit within 2 s of SIGINT: SIGKILLed' in said, said
+    assert f'hanger did not exit within 2 s of {sig.name}: {how}' in said, said
     # faulthandler's dump: the main thread's stack, innermost first, in the log
     assert 'most recent call first' in said and 'in hang_in_on_shutdown' in said, said
 

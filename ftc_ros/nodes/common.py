@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import faulthandler
+import functools
 import math
 import os
 import signal
@@ -752,23 +753,27 @@ def _clean_up(nodes: Sequence[Node]) -> None:
     A KeyboardInterrupt here is the tail of the signal that ended the run (delivered to
     Python after rclpy's own handler had already acted): it must not skip the rest, nor
     escape after it. A SIGINT still pending is dropped (Python skips the handler of a
-    signal that is ignored by the time it runs); SIGTERM and SIGKILL still end a clean-up
-    that hangs.
+    signal that is ignored by the time it runs). SIGTERM (the launcher's escalation on a
+    clean-up that hangs) ends the step that waits in Python, and the node's next steps
+    and the other nodes' still run; SIGKILL ends any.
     """
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     except ValueError:  # not the main thread: no handlers to change
         pass
     for node in nodes:
-        try:
-            if hasattr(node, 'on_shutdown'):
-                node.on_shutdown()
-            if getattr(node, 'standby', None) is not None:
-                node.standby.unpark()       # so destroy_node destroys them too
-            flush_publishers(node)
-            node.destroy_node()
-        except (Exception, KeyboardInterrupt):  # noqa: BLE001 - shutting down anyway
-            pass
+        standby = getattr(node, 'standby', None)
+        # each step on its own: one that fails, or that a SIGTERM ends (the launcher's
+        # escalation on a hung clean-up), leaves the node's next steps to run
+        for step in (getattr(node, 'on_shutdown', None),
+                     standby.unpark if standby is not None else None,  # destroyed with it
+                     functools.partial(flush_publishers, node), node.destroy_node):
+            if step is None:
+                continue
+            try:
+                step()
+            except (Exception, KeyboardInterrupt):  # noqa: BLE001 - shutting down anyway
+                pass
     intra.end()
     if rclpy.ok():
         try:
