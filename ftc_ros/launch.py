@@ -46,6 +46,8 @@ POLL_S = 0.1
 STACK_DUMP_WAIT_S = 1.0
 #: then how long SIGTERM gets to end a process that outlived its SIGINT, before SIGKILL (s)
 TERM_WAIT_S = 5.0
+#: the longest gdb may take to write a hung process's native stacks (s)
+NATIVE_STACKS_TIMEOUT_S = 30.0
 #: most spin_once calls of one poll of the launcher's node (each takes one message)
 POLL_MAX_CALLS = 200
 #: how long the launcher waits for every node to report its endpoints matched (kernels are
@@ -336,7 +338,8 @@ class Graph:
                 return False
         p.send_signal(signal.SIGUSR1)
         ended = wait(STACK_DUMP_WAIT_S)
-        how = f'ended on SIGUSR1 (code {p.returncode})'
+        how = f'ended within {STACK_DUMP_WAIT_S:.0f} s of SIGUSR1 (code {p.returncode})'
+        native = '' if ended else native_stacks(p.pid, self.logs[self.proc_of.get(name, name)])
         if not ended and sig != signal.SIGTERM:
             p.send_signal(signal.SIGTERM)
             ended = wait(TERM_WAIT_S)
@@ -348,9 +351,40 @@ class Graph:
                 f'SIGKILLed ({TERM_WAIT_S:.0f} s after SIGTERM)'
         text = (f'{name} did not exit within {timeout:.0f} s of {signal.Signals(sig).name}: '
                 f'{how}; the end of its log (the stacks it dumped on SIGUSR1 first):\n'
-                f'{self.log_tail(name, 60)}')
+                f'{self.log_tail(name, 60)}{native}')
         print(text, file=sys.stderr, flush=True)
         return text
+
+
+def native_stacks(pid: int, log: Path) -> str:
+    """Every thread's native (C) stack of process ``pid``, by gdb, where gdb can attach.
+
+    Written next to ``log`` (``<log>.native_stacks.txt``) and returned with a heading;
+    '' where there is no gdb on PATH, or it fails (no ptrace permission) or takes over
+    ``NATIVE_STACKS_TIMEOUT_S``. Python's own dump (faulthandler) ends at the call into
+    C: this shows where in rcl or the middleware a hung clean-up waits. The returned
+    lines are cut at 200 characters (the file keeps them whole).
+    """
+    import shutil
+    gdb = shutil.which('gdb')
+    if gdb is None:
+        return ''
+    try:
+        r = subprocess.run([gdb, '-p', str(pid), '-batch', '-nx', '-ex', 'thread apply all bt 30'],
+                           capture_output=True, text=True, timeout=NATIVE_STACKS_TIMEOUT_S)
+    except (OSError, subprocess.SubprocessError):
+        return ''
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith(('Thread ', '#'))]
+    if r.returncode != 0 or not lines:
+        return ''
+    path = log.with_name(log.name + '.native_stacks.txt')
+    text = '\n'.join(lines)
+    try:
+        path.write_text(text + '\n')
+    except OSError:
+        pass
+    short = '\n'.join(ln[:200] for ln in lines)
+    return f'\n-- native stacks (gdb; also in {path.name}):\n{short}'
 
 
 #: the parallel-list schedules a scenario may hold: (prefix, the key naming the targets)

@@ -200,6 +200,23 @@ def test_a_node_that_outlives_its_stop_dumps_its_stacks_then_gets_sigterm_then_s
     assert f'hanger did not exit within 2 s of {sig.name}: {how}' in said, said
     # faulthandler's dump: the main thread's stack, innermost first, in the log
     assert 'most recent call first' in said and 'in hang_in_on_shutdown' in said, said
+    # and gdb's native stacks, where gdb can attach to a process here (tried on a sleeper)
+    if gdb_attaches(tmp_path):
+        assert '-- native stacks (gdb; also in hanger.log.native_stacks.txt)' in said, said
+        native = (tmp_path / 'hanger.log.native_stacks.txt').read_text()
+        assert native.startswith('Thread ') and '#0 ' in native, native
+
+
+def gdb_attaches(tmp_path) -> bool:
+    """Whether :func:`ftc_ros.launch.native_stacks` gets a sleeping process's stacks here."""
+    from ftc_ros.launch import native_stacks
+    p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])
+    try:
+        time.sleep(0.2)
+        return bool(native_stacks(p.pid, tmp_path / 'sleeper.log'))
+    finally:
+        p.kill()
+        p.wait()
 
 
 # a node whose timer raises what pybind11 makes of a SIGTERM landing inside a take
