@@ -67,11 +67,13 @@ def await_sigint_shutdown(context, timeout_s: float = SIGINT_SHUTDOWN_WAIT_S) ->
     ``rcl_shutdown`` still runs there, which rcl does not make safe (ros2/rclpy#1352).
     Waits only where that shutdown will come: not after a SIGTERM (this process's own
     handler, :func:`note_terminate`), nor where SIGINT has a handler other than Python's
-    default (the bag recorder's own). Returns the seconds waited (at most ``timeout_s``).
+    default (the bag recorder's own). Returns the seconds waited (at most ``timeout_s``;
+    exactly 0.0 where nothing was waited).
     """
     import signal
     import time
-    if _STATE['terminated'] or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+    if _STATE['terminated'] or signal.getsignal(signal.SIGINT) is not signal.default_int_handler \
+            or not context.ok():
         return 0.0
     t0 = time.monotonic()
     while context.ok() and time.monotonic() - t0 < timeout_s:
