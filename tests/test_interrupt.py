@@ -75,18 +75,26 @@ CHILD = textwrap.dedent("""
 """)
 
 
+def start_script(script: str, marker, log, *args) -> subprocess.Popen:
+    """``python -c script marker *args``, its output in ``log``; back once it made ``marker``."""
+    with log.open('w') as out:
+        p = subprocess.Popen([sys.executable, '-c', script, str(marker), *args], stdout=out,
+                             stderr=subprocess.STDOUT)
+    t_end = time.monotonic() + 60
+    while not marker.exists() and p.poll() is None and time.monotonic() < t_end:
+        time.sleep(0.02)
+    if not marker.exists():
+        p.kill()
+        p.wait()
+        raise AssertionError(log.read_text())
+    return p
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_signal_inside_a_callback_ends_the_node_without_an_error(sig, tmp_path, domain_id):
-    marker = tmp_path / 'in_callback'
     log = tmp_path / 'child.log'
-    with log.open('w') as out:
-        p = subprocess.Popen([sys.executable, '-c', CHILD, str(marker)], stdout=out,
-                             stderr=subprocess.STDOUT)
+    p = start_script(CHILD, tmp_path / 'in_callback', log)
     try:
-        t_end = time.monotonic() + 60
-        while not marker.exists() and p.poll() is None and time.monotonic() < t_end:
-            time.sleep(0.02)
-        assert marker.exists(), log.read_text()
         time.sleep(0.1)                 # inside the 0.3 s callback now
         p.send_signal(sig)
         assert p.wait(20) == 0, log.read_text()
@@ -177,15 +185,9 @@ def test_a_node_that_outlives_its_stop_dumps_its_stacks_then_gets_sigterm_then_s
     SIGTERM only after a SIGINT: it ends a wait in Python, and the rest of the clean-up runs.
     """
     from ftc_ros.launch import Graph
-    marker, log = tmp_path / 'spinning', tmp_path / 'hanger.log'
-    with log.open('w') as out:
-        p = subprocess.Popen([sys.executable, '-c', HANGING, str(marker), hang], stdout=out,
-                             stderr=subprocess.STDOUT)
+    log = tmp_path / 'hanger.log'
+    p = start_script(HANGING, tmp_path / 'spinning', log, hang)
     try:
-        t_end = time.monotonic() + 60
-        while not marker.exists() and p.poll() is None and time.monotonic() < t_end:
-            time.sleep(0.02)
-        assert marker.exists(), log.read_text()
         graph = Graph.__new__(Graph)        # the stop alone, on this one process
         graph.procs, graph.logs, graph.proc_of, graph.hung = \
             {'hanger': p}, {'hanger': log}, {}, {}
