@@ -675,8 +675,8 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _term)
-    # a process that does not stop is sent SIGUSR1 before SIGKILL (the launcher's stop):
-    # every thread's Python stack goes to stderr (the node's log), GIL or not
+    # a process that does not stop is sent SIGUSR1 before SIGTERM and SIGKILL (the
+    # launcher's stop): every thread's Python stack goes to stderr (its log), GIL or not
     faulthandler.register(signal.SIGUSR1, all_threads=True)
     interrupt.reset()
     _LOOP_TIMERS.clear()
