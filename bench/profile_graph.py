@@ -31,6 +31,16 @@ in the run) through the five node processes (or, ``--compose``, the composed gra
   the main thread's CPU per step of the first window (py-spy's sampling wakes every
   thread it samples, so CPU is not measured while it runs).
 
+``--cprofile`` (no py-spy then): every node process runs its spin loop under cProfile
+timed by the main thread's CPU clock (FTC_ROS_CPROFILE, :class:`ftc_ros.nodes.common.
+CpuProfile`), and for each node the CPU per step of each class below and of the costliest
+functions (self time) is printed, over the whole run. A wait costs nothing there, and the
+work inside a call into rclpy's C++ is charged to that call: ``spin_once`` (take, message
+conversion to Python, dispatch), ``publish`` (conversion, serialisation, the middleware's
+write). The profiler's own cost a Python call (two reads of a thread clock, a syscall on
+this VM) inflates the Python-heavy entries, so the totals run well above the untouched
+figures: read the shares and the call counts, not the sums.
+
 The figures depend on the machine and on what else it runs (load and the host's steal
 share are printed).
 """
@@ -75,6 +85,39 @@ CLASSES = (
     ('node python', ('ftc_ros/nodes/', 'ftc_ros/bag/', 'rclpy/')),
 )
 SHOWN = [c for c, _ in CLASSES if c != 'wait'] + ['other']
+
+#: (class, test of a pstats key (file, line, function)) for --cprofile: the first that holds
+CP_CLASSES = (
+    ('spin_once', lambda f, fn: f == '~' and 'spin_once' in fn),
+    ('take', lambda f, fn: f == '~' and 'take' in fn),
+    ('publish', lambda f, fn: f == '~' and 'publish' in fn),
+    ('messages', lambda f, fn: '/msg/_' in f or '/srv/_' in f),
+    ('kernel', lambda f, fn: 'ftc_ros/core/' in f or 'ftc_ros/systems/' in f),
+    ('node python', lambda f, fn: 'ftc_ros/' in f),
+    ('rclpy python', lambda f, fn: '/rclpy/' in f),
+)
+CP_SHOWN = [c for c, _ in CP_CLASSES] + ['other']
+TOP = 12
+
+
+def cprofile_table(path: Path, steps: float) -> list:
+    """Lines for one node's cProfile dump: CPU per step by class, then the costliest."""
+    import pstats
+    st = pstats.Stats(str(path))
+    by_class: Dict[str, float] = collections.Counter()
+    rows = []
+    for (f, line, fn), (_cc, nc, tt, ct, _callers) in st.stats.items():
+        cls = next((c for c, test in CP_CLASSES if test(f, fn)), 'other')
+        by_class[cls] += tt
+        rows.append((tt, ct, nc, f'{os.path.basename(f)}:{line} {fn}' if f != '~' else fn))
+    total = sum(by_class.values())
+    out = [f'{path.stem.rsplit("-", 1)[0]}: {1e6 * total / steps:.0f} us/step profiled; '
+           + ', '.join(f'{c} {1e6 * by_class.get(c, 0.0) / steps:.0f}' for c in CP_SHOWN)]
+    out.append(f'    {"self":>7s} {"cum":>7s} {"calls":>6s}  (us/step, calls/step)')
+    for tt, ct, nc, name in sorted(rows, reverse=True)[:TOP]:
+        out.append(f'    {1e6 * tt / steps:7.1f} {1e6 * ct / steps:7.1f} {nc / steps:6.2f}  '
+                   f'{name[:90]}')
+    return out
 
 
 def classify(stack: str) -> str:
@@ -144,20 +187,28 @@ def main(argv=None) -> int:
     ap.add_argument('--window', type=float, default=15.0, help='each measured window (s)')
     ap.add_argument('--compose', action='store_true', help='the composed graph')
     ap.add_argument('--keep', type=Path, help='keep the run (and the raw profiles) in DIR')
+    ap.add_argument('--cprofile', action='store_true',
+                    help='cProfile (thread CPU clock) of each node process instead of py-spy')
     args = ap.parse_args(argv)
     if args.seconds < SETTLE_S + 2 * args.window + 2:
         ap.error(f'--seconds must be at least 2 x --window + {SETTLE_S + 2:g}')
-    spy = shutil.which('py-spy')
+    spy = None if args.cprofile else shutil.which('py-spy')
     sets = [f'scenario.dt={1.0 / args.rate:g}', f'scenario.duration={args.seconds}',
             f'failures.times=[{args.seconds + 1:g}, {args.seconds + 2:g}]', RT_GAMMA]
     scn = load_scenario(KAMALI, sets)
     ctx = tempfile.TemporaryDirectory(prefix='profile_graph_') if args.keep is None else None
     out = (Path(ctx.name) if ctx else args.keep) / 'run'
     out.mkdir(parents=True, exist_ok=True)
+    prof_dir = out.parent / 'cprofile'
+    if args.cprofile:
+        prof_dir.mkdir(exist_ok=True)
+        os.environ['FTC_ROS_CPROFILE'] = str(prof_dir)
     print(f'profile_graph: kamali2017.yaml realtime {args.rate:g} Hz, '
           f'{"composed" if args.compose else "five processes"}, window {args.window:g} s, '
           f'{os.cpu_count()} cores, load {loadavg()}'
-          + ('' if spy else '; py-spy not found (pip install py-spy): CPU split only'))
+          + ('; cProfile of each node (CPU per step below with the profiler on)'
+             if args.cprofile else
+             '' if spy else '; py-spy not found (pip install py-spy): CPU split only'))
     win = Window(out, args.window, spy, args.rate)
     win.start()
     c0 = cpu_counters()
@@ -188,6 +239,10 @@ def main(argv=None) -> int:
         print(line)
     print(f'{"all nodes":28s} {total:8.0f}   (us of CPU per step; DDS thr = the '
           f'middleware threads, the rest the main thread by class)')
+    if args.cprofile:
+        steps = args.seconds * args.rate
+        for path in sorted(prof_dir.glob('*.prof')):
+            print('\n'.join(cprofile_table(path, steps)))
     return 0
 
 

@@ -669,6 +669,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         rclpy.logging.get_logger('ftc_ros').info(LOCALHOST_NOTE)
     nodes: List[Node] = []
     code = 0
+    profile = None
 
     def _term(signum, frame):  # noqa: ARG001 - signal handler signature
         interrupt.note_terminate()
@@ -702,6 +703,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
             executor.add_node(node)
         # a process ends by itself only when every node in it can finish (the plant alone)
         can_end = all(hasattr(n, 'finished') for n in nodes)
+        profile = cpu_profile(nodes)
         while rclpy.ok() and not interrupt.requested() and \
                 not (can_end and all(n.finished for n in nodes)):
             if bus is not None and bus.queue:
@@ -733,8 +735,44 @@ def run_nodes(factories: Sequence[Callable[[], Node]], argv=None, doc: Optional[
         code = 0
         _drain(nodes, executor)
     finally:
+        if profile is not None:
+            profile.dump()
         _clean_up(nodes)
     return code
+
+
+class CpuProfile:
+    """cProfile of the spin loop that counts the main thread's CPU time, not wall time.
+
+    Set FTC_ROS_CPROFILE=DIR and each node process writes ``DIR/<node>-<pid>.prof``
+    (pstats; ``bench/profile_graph.py --cprofile`` reads them) when it stops. Timed with
+    ``time.thread_time``, a wait inside the executor costs nothing and the work inside a
+    call into rclpy's C++ (take, conversion, publish) is charged to that call. The
+    profiler's own cost per Python call inflates the Python-heavy entries.
+    """
+
+    def __init__(self, path: str):
+        import cProfile
+        self.path = path
+        self.prof = cProfile.Profile(time.thread_time)
+        self.prof.enable()
+
+    def dump(self) -> None:
+        """Stop profiling and write the stats."""
+        self.prof.disable()
+        try:
+            self.prof.dump_stats(self.path)
+        except OSError:
+            pass
+
+
+def cpu_profile(nodes: Sequence[Node]) -> Optional[CpuProfile]:
+    """A :class:`CpuProfile` of this process's spin loop where FTC_ROS_CPROFILE names a folder."""
+    folder = os.environ.get('FTC_ROS_CPROFILE')
+    if not folder or not nodes:
+        return None
+    name = nodes[0].get_name() if len(nodes) == 1 else 'graph_container'
+    return CpuProfile(os.path.join(folder, f'{name}-{os.getpid()}.prof'))
 
 
 def _drain(nodes: Sequence[Node], executor) -> None:
