@@ -316,3 +316,155 @@ def test_intra_raw_subscriber_gets_encoded_bytes():
             assert got[-1] == encoder_for(ty)(m)
         else:                                     # 1e300 as float32: inf, like rclpy
             assert deserialize_message(got[-1], Float32).data == math.inf
+
+
+class _RecordingPublisher:
+    """Stands in for an rclpy publisher: keeps what publish() is handed."""
+
+    def __init__(self, msg_type):
+        from rclpy.qos import QoSProfile
+        self.msg_type = msg_type
+        self.topic_name = '/t'
+        self.handle = None
+        self.qos_profile = QoSProfile(depth=1)
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+def test_node_publisher_hands_the_middleware_encoded_bytes(monkeypatch):
+    """intra.Publisher (every node's) publishes the encoder's bytes, else rclpy's message.
+
+    A value the encoder refuses (a float32 overflow, a NUL in a string of a sequence) and
+    a message of another type go to rclpy's publish as the message itself (rclpy converts
+    or raises there); FTC_ROS_FAST_CDR=0 turns the bytes off.
+    """
+    from ftc_msgs.msg import ActuatorCommand
+    from std_msgs.msg import Float32, String
+
+    from ftc_ros.nodes import intra
+
+    cmd = ActuatorCommand(names=['u1', 'u2'], effort=[1.0, -2.0], step=7)
+    pub = intra.Publisher(_RecordingPublisher(ActuatorCommand), None)
+    pub.publish(cmd)
+    assert pub.pub.sent[-1] == encoder_for(ActuatorCommand)(cmd)
+    assert same(deserialize_message(pub.pub.sent[-1], ActuatorCommand), cmd)
+    nul = ActuatorCommand(names=['a\x00b'], effort=[1.0])
+    pub.publish(nul)
+    assert pub.pub.sent[-1] is nul
+    other = String(data='x')
+    pub.publish(other)
+    assert pub.pub.sent[-1] is other
+    f = Float32(check_fields=False)
+    f.data = 1e300
+    fpub = intra.Publisher(_RecordingPublisher(Float32), None)
+    fpub.publish(f)
+    assert fpub.pub.sent[-1] is f
+    monkeypatch.setattr(intra, 'FAST_CDR', False)
+    slow = intra.Publisher(_RecordingPublisher(ActuatorCommand), None)
+    slow.publish(cmd)
+    assert slow.pub.sent[-1] is cmd
+
+
+def test_node_publisher_bytes_arrive_as_the_message():
+    """Through the middleware, what intra.Publisher sent arrives as the message.
+
+    Both at rclpy's typed subscription and at the nodes' (intra.create_subscription: raw
+    bytes decoded by ftc_ros.bag.decode), with the same field types.
+    """
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from ftc_ros.nodes import intra
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=100 + (os.getpid() + 37) % 100)
+    try:
+        node = rclpy.create_node('encode_publish_test', context=ctx)
+        got, ours, sent, pubs = {}, {}, {}, {}
+        for k, name in enumerate(PROJECT_TYPES):
+            cls = msg_class(name)
+            topic = '/encode_publish_%d' % k
+            got[topic], ours[topic] = [], []
+            node.create_subscription(cls, topic, got[topic].append, 50)
+            sub = intra.create_subscription(node, cls, topic, ours[topic].append, 50)
+            assert sub.raw
+            pubs[topic] = intra.Publisher(node.create_publisher(cls, topic, 50), None)
+            assert pubs[topic].enc is not None
+            sent[topic] = list(_messages(name, 6, 100 + k))
+        t0 = time.monotonic()
+        while (any(p.get_subscription_count() == 0 for p in pubs.values())
+               and time.monotonic() - t0 < 5):
+            time.sleep(0.05)
+        for topic, msgs in sent.items():
+            for m in msgs:
+                pubs[topic].publish(m)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        t0 = time.monotonic()
+        while (sum(map(len, got.values())) + sum(map(len, ours.values()))
+               < 2 * sum(map(len, sent.values())) and time.monotonic() - t0 < 10):
+            ex.spin_once(timeout_sec=0.05)
+        for topic, msgs in sent.items():
+            assert len(got[topic]) == len(msgs) == len(ours[topic]), topic
+            for m, back, mine in zip(msgs, got[topic], ours[topic]):
+                assert same(back, m), topic
+                assert same(mine, back), topic
+        ex.shutdown()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.parametrize('name', PROJECT_TYPES + EXTRA_TYPES)
+def test_decoder_matches_deserialize_message(name):
+    """decode.decoder_for gives what rclpy's deserialize_message gives, field types too."""
+    from ftc_ros.bag.decode import decoder_for
+    cls = msg_class(name)
+    dec = decoder_for(cls)
+    fixed = any(isinstance(t, d.Array) for t in _all_slot_types(cls))
+    octet = any(isinstance(t, d.BasicType) and t.typename == 'char'
+                or isinstance(getattr(t, 'value_type', None), d.BasicType)
+                and t.value_type.typename in ('octet', 'char') for t in _all_slot_types(cls))
+    if fixed or octet:
+        assert dec is None, name                   # numpy arrays, bytes: rclpy's conversion
+        return
+    assert dec is not None, name
+    for m in _messages(name, 25, 7):
+        for data in (serialize_message(m), encoder_for(cls)(m)):
+            back = dec(data)
+            ref = deserialize_message(data, cls)
+            assert same(back, ref), (name, back, ref)
+            assert same(back, m), name
+            assert back._check_fields == ref._check_fields
+
+
+def _all_slot_types(cls):
+    """Every field type of ``cls`` and of the messages it holds."""
+    out = []
+    for t in cls.SLOT_TYPES:
+        out.append(t)
+        inner = getattr(t, 'value_type', t)
+        if isinstance(inner, d.NamespacedType):
+            out += _all_slot_types(_nested_class_of(inner))
+    return out
+
+
+def _nested_class_of(t):
+    return getattr(importlib.import_module('.'.join(t.namespaces)), t.name)
+
+
+def test_decode_falls_back_on_bytes_it_cannot_read():
+    from ftc_msgs.msg import ActuatorCommand
+
+    from ftc_ros.bag.decode import decode, decoder_for
+    m = ActuatorCommand(names=['a', 'b'], effort=[1.0, 2.0], step=3)
+    data = serialize_message(m)
+    with pytest.raises(struct.error):
+        decoder_for(ActuatorCommand)(data[:20])          # short: the decoder raises ...
+    with pytest.raises(Exception):
+        decode(data[:20], ActuatorCommand)                # ... and so does rclpy's
+    big = b'\x00\x00' + data[2:]                          # a big-endian header: refused
+    with pytest.raises(ValueError):
+        decoder_for(ActuatorCommand)(big)
+    assert same(decode(data, ActuatorCommand), m)

@@ -30,12 +30,15 @@ message, as rclpy's publisher, and :func:`create_subscription` is rclpy's.
 """
 from __future__ import annotations
 
+import os
 from collections import deque
 from typing import Callable, Dict, List, Optional, Tuple
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
 
+from ..bag.decode import decode, decoder_for
+from ..bag.encode import encoder_for
 from . import interrupt
 
 #: the process's bus while a container builds and runs its nodes (None: one node alone)
@@ -46,11 +49,16 @@ _BUS: Optional['IntraProcess'] = None
 #: EventsExecutor costs ~70 us here, so it is not called between every delivery)
 SLICE_S = 0.02
 
+#: publishers hand the middleware CDR bytes and subscriptions take them raw and decode
+#: them here (:func:`middleware_subscription`); FTC_ROS_FAST_CDR=0: rclpy's conversions
+#: both ways (the baseline to measure them against)
+FAST_CDR = os.environ.get('FTC_ROS_FAST_CDR', '1') != '0'
+
 
 class Publisher:
     """A node's publisher: in-process subscribers first, then the middleware if needed."""
 
-    __slots__ = ('pub', 'handle', 'local', 'always', 'queue', 'topic_name', 'msg_type')
+    __slots__ = ('pub', 'handle', 'local', 'always', 'queue', 'topic_name', 'msg_type', 'enc')
 
     def __init__(self, pub, queue: Optional[deque]):
         self.pub = pub
@@ -63,14 +71,30 @@ class Publisher:
         self.always = queue is None or \
             pub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
         self.queue = queue
+        self.enc = encoder_for(self.msg_type) if FAST_CDR else None
 
     def publish(self, msg) -> None:
-        """Deliver to in-process subscribers (queued) and to matched other processes."""
+        """Deliver to in-process subscribers (queued) and to matched other processes.
+
+        To the middleware as CDR bytes from :func:`ftc_ros.bag.encode.encoder_for`
+        (the bytes rclpy's conversion would give, ~35 us less a message to another
+        process here); a message of another type, or one the encoder cannot pack, goes
+        to rclpy's publish, which converts it or raises.
+        """
         if self.local:
             q = self.queue
             for cb in self.local:
                 q.append((cb, msg))
         if self.always or self.handle.get_subscription_count():
+            enc = self.enc
+            if enc is not None and type(msg) is self.msg_type:
+                try:
+                    data = enc(msg)
+                except Exception:   # noqa: BLE001 - rclpy's conversion decides (and raises)
+                    data = None
+                if data is not None:
+                    self.pub.publish(data)
+                    return
             self.pub.publish(msg)
 
     def get_subscription_count(self) -> int:
@@ -116,11 +140,9 @@ class IntraProcess:
         node, msg_type, topic, name, cb, qos, kw = sub
         pubs = self.publishers.get(name, [])
         if not pubs or any(p.msg_type is not msg_type for p in pubs):
-            return node.create_subscription(
-                msg_type, topic, interrupt.guard(node.context, cb, 'subscription'), qos, **kw)
+            return middleware_subscription(node, msg_type, topic, cb, qos, **kw)
         if kw.get('raw'):               # a raw subscriber gets the bytes the middleware would
             from rclpy.serialization import serialize_message
-            from ftc_ros.bag.encode import encoder_for
             raw_cb, enc = cb, encoder_for(msg_type)
 
             if enc is None:             # a field type the fast encoder does not handle
@@ -230,5 +252,27 @@ def create_subscription(node: Node, msg_type, topic: str, callback, qos, **kw):
     """A subscription of ``node``: in-process when a node of the process publishes the topic."""
     if _BUS is not None:
         return _BUS.subscription(node, msg_type, topic, callback, qos, **kw)
+    return middleware_subscription(node, msg_type, topic, callback, qos, **kw)
+
+
+def middleware_subscription(node: Node, msg_type, topic: str, callback, qos, **kw):
+    """``node.create_subscription``; a typed one takes raw bytes and decodes them here.
+
+    :func:`ftc_ros.bag.decode.decoder_for` gives the message rclpy's typed take would
+    (same field types), at a fifth of rclpy's conversion cost; a type it does not read, a
+    raw subscription, or FTC_ROS_FAST_CDR=0: rclpy's own. Bytes the decoder refuses go
+    to ``deserialize_message`` (:func:`ftc_ros.bag.decode.decode`).
+    """
+    dec = decoder_for(msg_type) if FAST_CDR and not kw.get('raw') else None
+    if dec is not None:
+        typed_cb = callback
+
+        def callback(data):
+            try:
+                msg = dec(data)
+            except Exception:  # noqa: BLE001 - rclpy's conversion decides (and raises)
+                msg = decode(data, msg_type)
+            typed_cb(msg)
+        kw = dict(kw, raw=True)
     return node.create_subscription(
         msg_type, topic, interrupt.guard(node.context, callback, 'subscription'), qos, **kw)
