@@ -233,6 +233,17 @@ def test_value_encoder_cannot_pack_falls_back():
     assert encode.serialize(m2) == serialize_message(m2)
 
 
+def _publish_once_matched(pubs, sent) -> None:
+    """Wait (5 s at most) until every publisher has matched, then publish what ``sent`` holds."""
+    t0 = time.monotonic()
+    while (any(p.get_subscription_count() == 0 for p in pubs.values())
+           and time.monotonic() - t0 < 5):
+        time.sleep(0.05)
+    for topic, msgs in sent.items():
+        for m in msgs:
+            pubs[topic].publish(m)
+
+
 def test_length_equals_wire_length():
     """What a raw subscription takes through the middleware has our bytes' length."""
     from rclpy.context import Context
@@ -250,13 +261,7 @@ def test_length_equals_wire_length():
             node.create_subscription(cls, topic, got[topic].append, 50, raw=True)
             pubs[topic] = node.create_publisher(cls, topic, 50)
             sent[topic] = list(_messages(name, 6, k))
-        t0 = time.monotonic()
-        while (any(p.get_subscription_count() == 0 for p in pubs.values())
-               and time.monotonic() - t0 < 5):
-            time.sleep(0.05)
-        for topic, msgs in sent.items():
-            for m in msgs:
-                pubs[topic].publish(m)
+        _publish_once_matched(pubs, sent)
         t0 = time.monotonic()
         from rclpy.executors import SingleThreadedExecutor
         ex = SingleThreadedExecutor(context=ctx)
@@ -392,13 +397,7 @@ def test_node_publisher_bytes_arrive_as_the_message():
             pubs[topic] = intra.Publisher(node.create_publisher(cls, topic, 50), None)
             assert pubs[topic].enc is not None
             sent[topic] = list(_messages(name, 6, 100 + k))
-        t0 = time.monotonic()
-        while (any(p.get_subscription_count() == 0 for p in pubs.values())
-               and time.monotonic() - t0 < 5):
-            time.sleep(0.05)
-        for topic, msgs in sent.items():
-            for m in msgs:
-                pubs[topic].publish(m)
+        _publish_once_matched(pubs, sent)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         t0 = time.monotonic()
