@@ -2,9 +2,11 @@
 
 A typed rclpy subscription converts each message it takes from its C struct into a
 Python message: the message class is called (its ``__init__`` builds every default,
-a nested Header and Time included) and each field is set through its property. In the
-five-process graph that costs the nodes about 0.1 ms of CPU a message here (against a
-raw take of the same message: ``bench/bench_skeleton.py --all``). :func:`decoder_for`
+a nested Header and Time included) and each field is set through its property: 19-23 us
+a message back to back here, against 2.5-5 us for the functions below. In the skeleton
+of the five-process graph (``bench/bench_skeleton.py --all``) typed takes cost about
+0.1 ms of CPU a message more than raw ones; in the graph itself the gain was smaller,
+inside the spread between runs (README, "Benchmarks"). :func:`decoder_for`
 instead generates, once per message type, a Python function from the type's
 introspection (``SLOT_TYPES``) that reads the CDR bytes a raw take gives with
 precompiled ``struct`` formats and ``array.frombytes`` and fills a message made with
