@@ -1,12 +1,13 @@
 """The five-process graph's messages alone: CPU per step with no control work (prints figures).
 
-    python bench/bench_skeleton.py [--rate HZ] [--seconds S] [--typed] [--repeat N]
+    python bench/bench_skeleton.py [--rate HZ] [--seconds S] [--typed | --typed-take | --all]
+                                   [--repeat N]
 
 Five processes, one per node of the realtime graph, exchange each step the messages the
 graph exchanges, on the same topics, with the same types and QoS, and do nothing else:
 
-* ``reference``: a 200 Hz loop publishes reference/state;
-* ``plant``: a 200 Hz loop publishes plant/state and sensors/measured; it subscribes
+* ``reference``: a loop at ``--rate`` (200 Hz) publishes reference/state;
+* ``plant``: a loop at ``--rate`` publishes plant/state and sensors/measured; it subscribes
   actuators/applied;
 * ``controller``: on sensors/measured it publishes actuators/command and
   controller/status (it also subscribes reference/state);
@@ -17,12 +18,14 @@ graph exchanges, on the same topics, with the same types and QoS, and do nothing
 Messages are built once and sent as the project's CDR bytes (:mod:`ftc_ros.bag.encode`),
 subscriptions are raw (``--typed``: typed subscriptions and rclpy's messages, as rclpy
 nodes do by default; ``--typed-take``: bytes published, typed subscriptions, as the
-project's nodes do). Each process spins an EventsExecutor with the same loop as the
-nodes (``spin_once`` up to the next tick). So the CPU per step here (all five summed, from
-``/proc/PID/stat`` over the window after 3 s of settling) is what rclpy, Fast DDS and the
-kernel take to carry one step of the graph on this machine: no node of this design can
-cost less. Compare with ``bench/bench_graph.py``'s figure of the same hour (printed with
-the idle tick of a bare Python loop and the steal share, which move it).
+project's nodes did before :mod:`ftc_ros.bag.decode`; ``--all``: the three in turn; the
+nodes now publish bytes and decode raw takes, the default here). Each process spins an
+EventsExecutor with the same loop as the nodes (``spin_once`` up to the next tick). So
+the CPU per step here (all five summed, from ``/proc/PID/stat`` over the window after 3
+s of settling) is what rclpy, Fast DDS and the kernel take to carry one step of the
+graph on this machine: no node of this design can cost less. Compare with
+``bench/bench_graph.py``'s figure of the same hour (printed with the idle tick of a bare
+Python loop and the steal share, which move it).
 """
 from __future__ import annotations
 
