@@ -135,14 +135,9 @@ def _role(role: str, rate: float, seconds: float, typed: bool, typed_take: bool)
     return 0
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def run_once(rate: float, seconds: float, typed: bool, typed_take: bool = False) -> float:
     """CPU per step in ms of the five skeleton processes, summed (the window after settling)."""
-    from bench_graph import cpu_counters, idle_tick_us, steal_share
+    from bench_graph import cpu_counters, idle_tick_us, proc_cpu, steal_share
     env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 80),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     tick = idle_tick_us()
@@ -154,10 +149,10 @@ def run_once(rate: float, seconds: float, typed: bool, typed_take: bool = False)
         for p in procs:
             p.stdout.readline()
         time.sleep(2.0 + 3.0)                     # the processes' discovery wait, then settling
-        c0, t0 = [_cpu_s(p.pid) for p in procs], time.monotonic()
+        c0, t0 = [proc_cpu(p.pid) for p in procs], time.monotonic()
         s0 = cpu_counters()
         time.sleep(seconds)
-        c1, t1 = [_cpu_s(p.pid) for p in procs], time.monotonic()
+        c1, t1 = [proc_cpu(p.pid) for p in procs], time.monotonic()
         steal = steal_share(s0, cpu_counters())
     finally:
         for p in procs:

@@ -445,12 +445,8 @@ def _all_slot_types(cls):
         out.append(t)
         inner = getattr(t, 'value_type', t)
         if isinstance(inner, d.NamespacedType):
-            out += _all_slot_types(_nested_class_of(inner))
+            out += _all_slot_types(_nested_class(inner))
     return out
-
-
-def _nested_class_of(t):
-    return getattr(importlib.import_module('.'.join(t.namespaces)), t.name)
 
 
 def test_decode_falls_back_on_bytes_it_cannot_read():

@@ -27,10 +27,11 @@ cannot read (a big-endian encapsulation, a short buffer, bad UTF-8);
 from __future__ import annotations
 
 import array
-import importlib
 import struct
 import sys
 from typing import Any, Callable, Dict, Optional
+
+from .encode import _nested_class
 
 #: rosidl basic type -> (struct code, size, array.array typecode or None for a list)
 _BASIC = {
@@ -47,10 +48,6 @@ _CACHE: Dict[type, Optional[Callable[[bytes], Any]]] = {}
 
 class Unsupported(TypeError):
     """A field type (or message class) the generated decoders do not read."""
-
-
-def _nested_class(t) -> type:
-    return getattr(importlib.import_module('.'.join(t.namespaces)), t.name)
 
 
 def _check_fields_default(cls: type) -> bool:

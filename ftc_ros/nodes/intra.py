@@ -36,8 +36,9 @@ from typing import Callable, Dict, List, Optional, Tuple
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile
+from rclpy.serialization import deserialize_message, serialize_message
 
-from ..bag.decode import decode, decoder_for
+from ..bag.decode import decoder_for
 from ..bag.encode import encoder_for
 from . import interrupt
 
@@ -142,7 +143,6 @@ class IntraProcess:
         if not pubs or any(p.msg_type is not msg_type for p in pubs):
             return middleware_subscription(node, msg_type, topic, cb, qos, **kw)
         if kw.get('raw'):               # a raw subscriber gets the bytes the middleware would
-            from rclpy.serialization import serialize_message
             raw_cb, enc = cb, encoder_for(msg_type)
 
             if enc is None:             # a field type the fast encoder does not handle
@@ -261,7 +261,7 @@ def middleware_subscription(node: Node, msg_type, topic: str, callback, qos, **k
     :func:`ftc_ros.bag.decode.decoder_for` gives the message rclpy's typed take would
     (same field types), at a fifth of rclpy's conversion cost; a type it does not read, a
     raw subscription, or FTC_ROS_FAST_CDR=0: rclpy's own. Bytes the decoder refuses go
-    to ``deserialize_message`` (:func:`ftc_ros.bag.decode.decode`).
+    to ``deserialize_message``.
     """
     dec = decoder_for(msg_type) if FAST_CDR and not kw.get('raw') else None
     if dec is not None:
@@ -271,7 +271,7 @@ def middleware_subscription(node: Node, msg_type, topic: str, callback, qos, **k
             try:
                 msg = dec(data)
             except Exception:  # noqa: BLE001 - rclpy's conversion decides (and raises)
-                msg = decode(data, msg_type)
+                msg = deserialize_message(data, msg_type)
             typed_cb(msg)
         kw = dict(kw, raw=True)
     return node.create_subscription(
