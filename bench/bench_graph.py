@@ -3,7 +3,7 @@
     python bench/bench_graph.py [--lockstep-steps N] [--lockstep-dt S] [--rates HZ,...]
                                 [--rt-seconds S] [--repeat N] [--executor events|single]
                                 [--compose off|on|both] [--no-lockstep] [--no-realtime]
-                                [--keep DIR]
+                                [--respawn] [--keep DIR]
 
 Runs ``config/kamali2017.yaml`` through the five node processes and, in turn,
 through the composed graph (``--compose``: the five nodes in one
@@ -38,6 +38,13 @@ Realtime runs use Gamma = (50, 10), as the realtime test does (RT_GAMMA).
 Then, unless ``--no-stress``, the five-process 200 Hz run again with
 ``graph.state_drop=0.2`` and beside a busy process pinned to one CPU, their
 failure peaks against the offline run's.
+
+``--respawn``: the five-process 200 Hz run once more with ``respawn=True`` (every
+respawnable node restarted when it dies, from its checkpoints, with the default hot
+standbys: :mod:`ftc_ros.respawn`), no node killed: what respawn costs while nothing
+dies. The standbys (the zygote's children, named by the log their standard output
+goes to) and the zygote are sampled like the nodes and printed apart from them; the
+nodes' figure then holds their checkpoints.
 
 The floors of issue 10 (a benchmark, not a test; README, "Benchmarks"): lockstep
 composed >= 1500 steps/s and >= 2x the five processes of the same bench run,
@@ -166,6 +173,42 @@ def idle_tick_us(seconds: float = 3.0, period: float = 0.005) -> float:
         return float('nan')
 
 
+def children(pid: int) -> List[int]:
+    """The child processes of ``pid`` (``/proc/PID/task/*/children``; [] once gone)."""
+    out: List[int] = []
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            out += [int(c) for c in Path(f'/proc/{pid}/task/{tid}/children').read_text().split()]
+    except OSError:
+        pass
+    return out
+
+
+def spare_processes() -> Dict[str, int]:
+    """The respawn processes of a run of this process: its zygote and the standbys.
+
+    ``{'(zygote)': pid, '(standby NODE PID)': pid, ...}``: the zygote is the child
+    running ``ftc_ros.zygote``, the standbys are its children, each named by the log
+    its standard output goes to (``logs/NODE.log``).
+    """
+    out: Dict[str, int] = {}
+    for pid in children(os.getpid()):
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if b'ftc_ros.zygote' not in cmd:
+            continue
+        out['(zygote)'] = pid
+        for c in children(pid):
+            try:
+                node = Path(os.readlink(f'/proc/{c}/fd/1')).stem
+            except OSError:
+                continue
+            out[f'(standby {node} {c})'] = c
+    return out
+
+
 def processes_of(by_node: Dict[str, int]) -> Dict[str, int]:
     """One entry per process of pids.json's {node: pid}: a container's nodes share its line."""
     by_pid: Dict[int, List[str]] = {}
@@ -203,6 +246,9 @@ class CpuMonitor(threading.Thread):
         self.self_at_end: Optional[float] = None
         self.t_start: Optional[float] = None
         self.plant_pid: Optional[int] = None
+        #: the zygote and the standbys of a run with respawn (spare_processes), found at
+        #: the start (the launcher starts once every standby is up)
+        self.spares: Dict[str, int] = {}
         self.stop_flag = threading.Event()
 
     def run(self) -> None:
@@ -224,8 +270,17 @@ class CpuMonitor(threading.Thread):
                 if c is not None:
                     self.last[name] = c
                     alive += 1
+            for name, pid in self.spares.items():
+                c = proc_cpu(pid)
+                if c is not None:
+                    self.last[name] = c
             if self.t_start is None:
                 if _logged(logs, _START_LINE):
+                    self.spares = spare_processes()
+                    for name, pid in self.spares.items():
+                        c = proc_cpu(pid)
+                        if c is not None:
+                            self.last[name] = c
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
                     self.wakes_start = self._wakes()
@@ -244,7 +299,7 @@ class CpuMonitor(threading.Thread):
 
     def _wakes(self) -> Dict[str, int]:
         out = {}
-        for name, pid in self.pids.items():
+        for name, pid in list(self.pids.items()) + list(self.spares.items()):
             w = proc_wakes(pid)
             if w is not None:
                 out[name] = w
@@ -263,7 +318,7 @@ class CpuMonitor(threading.Thread):
         the exit (nan when the end line was not seen: the run then counts to the exit).
         """
         out = {}
-        for name in self.pids:
+        for name in list(self.pids) + list(self.spares):
             total = self.last.get(name, float('nan'))
             s0 = self.at_start.get(name, float('nan'))
             end = self.at_end.get(name, total)
@@ -295,7 +350,7 @@ class BusyCpu:
 
 def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path],
              compose: bool = False, graph_params: Optional[dict] = None,
-             busy: bool = False) -> dict:
+             busy: bool = False, respawn: bool = False) -> dict:
     """One run_graph call in a temporary directory; the figures of the run."""
     import contextlib
     scn = load_scenario(KAMALI, sets)
@@ -311,11 +366,12 @@ def run_once(label: str, sets: List[str], mode: str, i: int, keep: Optional[Path
     try:
         with BusyCpu() if busy else contextlib.nullcontext():
             metrics = run_graph(scn, out, mode=mode, domain_id=_domain(i), baselines=False,
-                                compose=compose, graph_params=graph_params)
+                                compose=compose, graph_params=graph_params, respawn=respawn)
     finally:
         mon.stop_flag.set()
         mon.join(2.0)
     extra = ''.join([' composed' if compose else '', ' busy CPU' if busy else '',
+                     ' respawn' if respawn else '',
                      ''.join(f' {k}={v}' for k, v in (graph_params or {}).items()
                              if k != 'graph.seed')])
     fig = {'label': label + extra, 'extra': extra, 'mode': mode, 'dt': scn.dt,
@@ -366,6 +422,7 @@ def _cpu_lines(fig: dict) -> List[str]:
     wall = max(fig['wall_run'], 1e-9)
     names = [n for n in NODES if n in fig['cpu']] + \
         [n for n in fig['cpu'] if n not in NODES]
+    nodes = [n for n in names if not n.startswith('(')]
     steps = fig.get('steps') or fig['run'].get('steps') or 0
     wakes = fig.get('wakes') or {}
     lines = []
@@ -379,7 +436,15 @@ def _cpu_lines(fig: dict) -> List[str]:
                  f'of a core; {os.cpu_count()} cores)')
     if steps and wakes:
         lines.append(f'    thread wakes a step (voluntary context switches, all threads of '
-                     f'the nodes): {sum(wakes.values()) / steps:.2f}')
+                     f'the nodes): {sum(w for n, w in wakes.items() if n in nodes) / steps:.2f}')
+    spares = [n for n in fig['cpu'] if n.startswith('(standby') or n == '(zygote)']
+    if steps and spares:
+        cpu = sum(fig['cpu'][n][1] for n in spares if np.isfinite(fig['cpu'][n][1]))
+        sb = sum(n.startswith('(standby') for n in spares)
+        lines.append(f'    respawn, nothing killed: {sb} dormant standbys and the zygote '
+                     f'{1e3 * cpu / steps:.3f} ms of CPU a step, '
+                     f'{sum(wakes.get(n, 0) for n in spares) / steps:.2f} thread wakes a step '
+                     "(in none of the nodes' figures)")
     if np.isfinite(fig.get('idle_tick_us', np.nan)):
         lines.append(f'    the hour: an idle 200 Hz tick of a bare Python loop cost '
                      f'{fig["idle_tick_us"]:.0f} us of CPU just before this run')
@@ -391,14 +456,14 @@ def _cpu_lines(fig: dict) -> List[str]:
 
 
 def node_cpu_per_step(fig: dict, after: bool = False) -> float:
-    """CPU seconds of the node processes (not the launcher) per step of the run.
+    """CPU seconds of the node processes (not the launcher nor respawn's) per step of the run.
 
     The run's CPU (start line to end line); ``after``: with the CPU after the run too.
     """
     steps = fig.get('steps') or fig['run'].get('steps') or 1
     cpu = 0.0
     for n, (_, run, aft) in fig['cpu'].items():
-        if n != '(launcher)' and np.isfinite(run):
+        if not n.startswith('(') and np.isfinite(run):      # not the launcher, zygote, standbys
             cpu += run + (aft if after and np.isfinite(aft) else 0.0)
     return cpu / steps
 
@@ -465,6 +530,9 @@ def main(argv=None) -> int:
                          'or each in turn (both, default: the ratio of the same bench run)')
     ap.add_argument('--no-lockstep', action='store_true')
     ap.add_argument('--no-realtime', action='store_true')
+    ap.add_argument('--respawn', action='store_true',
+                    help='the five-process 200 Hz run again with respawn (hot standbys), '
+                         'nothing killed: the cost of the standbys and checkpoints')
     ap.add_argument('--keep', type=Path, default=None, help='keep the runs under DIR')
     args = ap.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -503,6 +571,13 @@ def main(argv=None) -> int:
                 i += 1
                 print_realtime(fig)
                 rts.append(fig)
+        if args.respawn and args.compose != 'on':
+            sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
+                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
+            fig = run_once('rt200', sets, 'realtime', i, args.keep, False, respawn=True)
+            i += 1
+            print_realtime(fig)
+            rts.append(fig)
         if not args.no_stress and args.compose != 'on':
             sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
                     f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
