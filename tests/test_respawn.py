@@ -149,6 +149,60 @@ def test_bad_respawn_options_are_refused(args, why, tmp_path):
     assert not (tmp_path / 'x').exists()
 
 
+def _children(pid):
+    out = []
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        with open(f'/proc/{pid}/task/{tid}/children') as fh:
+            out += [int(c) for c in fh.read().split()]
+    return out
+
+
+def _main_thread_wakes(pid):
+    """Voluntary context switches of the main thread of ``pid`` so far."""
+    with open(f'/proc/{pid}/task/{pid}/status') as fh:
+        return int(next(ln for ln in fh if ln.startswith('voluntary_ctxt_switches')).split()[1])
+
+
+def test_a_dormant_standby_is_not_woken_at_the_control_rate(tmp_path, domain_id,
+                                                            compiled_kernels):
+    """A realtime run's standby waits for its takeover without a poll of the control rate.
+
+    The standby (a child of the zygote, itself a child of the launcher) is told to take
+    over by SIGUSR1, which its sigwait thread turns into a message to the standby itself
+    (nodes/checkpoint.py, Standby). Its main thread slept through the run's 200 Hz
+    messages already (parked subscriptions), but a 10 ms takeover timer woke it 100 times
+    a second; over 2 s of the run (400 steps) it must now wake less than 60 times.
+    """
+    out = tmp_path / 'run'
+    cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
+           '--out', str(out), '--no-baselines', '--domain-id', str(domain_id), '--respawn',
+           '--respawn-nodes', 'adaptive_controller', '--respawn-standbys', '1']
+    cmd += [a for s in CHAOS_SETS[1:] + ['scenario.duration=8.0'] for a in ('--set', s)]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        log = out / 'logs' / 'plant_sim.log'
+        deadline = time.monotonic() + 120
+        while 'start' not in (log.read_text() if log.exists() else '') and \
+                time.monotonic() < deadline and run.poll() is None:
+            time.sleep(0.02)
+        zygotes = [c for c in _children(run.pid)
+                   if b'ftc_ros.zygote' in open(f'/proc/{c}/cmdline', 'rb').read()]
+        assert len(zygotes) == 1, zygotes
+        (standby,) = _children(zygotes[0])
+        assert os.readlink(f'/proc/{standby}/fd/1').endswith('adaptive_controller.log')
+        w0 = _main_thread_wakes(standby)
+        time.sleep(2.0)
+        wakes = _main_thread_wakes(standby) - w0
+        text, _ = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        kill_run_leftovers(out)
+    assert run.returncode == 0, text
+    assert wakes < 60, f"the dormant standby's main thread woke {wakes} times in 2 s"
+
+
 def chaos_kills(seed):
     """(time, node) of the chaos run's kills: the controller twice, the reference once."""
     rng = random.Random(seed)

@@ -186,14 +186,16 @@ class Checkpointer:
         return int(msg.step)
 
 
-#: how often a standby looks whether it was told to take over (s)
+#: how often a standby started by hand looks whether it was told to take over (s)
 TAKEOVER_POLL_S = 0.01
+#: how often a standby of the zygote looks, in case its wake message did not come (s)
+TAKEOVER_FALLBACK_S = 0.5
 
 _TAKEOVER_ASKED = [False]
 
 
 def ask_takeover(signum=None, frame=None) -> None:  # noqa: ARG001 - signal handler signature
-    """Note a takeover request (SIGUSR1's handler, or the sigwait thread); a timer acts on it."""
+    """Note a takeover request (SIGUSR1's handler, or the sigwait thread): see :class:`Standby`."""
     _TAKEOVER_ASKED[0] = True
 
 
@@ -212,9 +214,15 @@ class Standby:
     The zygote blocks SIGUSR1 in its children before any thread exists, so a request
     that comes while the standby is still being built stays pending until a thread
     of the standby takes it (``sigwait``); started by hand (SIGUSR1 not blocked), a
-    handler does. Either notes the request, and a timer looks every TAKEOVER_POLL_S
-    (the EventsExecutor has no guard conditions to wake it; the timer costs well
-    under 1 % of a core).
+    handler does. Either notes the request. The EventsExecutor has no guard conditions
+    (and its ``wake`` does not end a ``spin_once`` that waits), so the sigwait thread
+    wakes the executor with a message to the standby itself, on a topic of its own
+    (``/_ftc_standby_<pid>/takeover``, hidden), whose callback takes over; a timer
+    looks every TAKEOVER_FALLBACK_S in case that message did not come. A standby
+    started by hand, whose handler runs only once the executor returns, looks every
+    TAKEOVER_POLL_S. (Every standby had looked every 10 ms: an rclpy timer, woken from
+    the executor's timer thread, 1.9 thread wakes and about 0.1 ms of CPU a 200 Hz step
+    for each standby, 0.6 ms a step for the six of a realtime run with respawn.)
     """
 
     def __init__(self, node: Node, ckpt: Checkpointer, g: Dict[str, object],
@@ -232,18 +240,33 @@ class Standby:
         self.held: Dict[str, tuple] = {}
         #: subscriptions out of the executor's sight while dormant (standby_subscription)
         self.parked: list = []
+        from .common import create_timer
+        self.wake_pub = None
         if signal.SIGUSR1 in signal.pthread_sigmask(signal.SIG_BLOCK, []):
+            from std_msgs.msg import Empty
+            topic = f'/_ftc_standby_{os.getpid()}/takeover'
+            qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+            self.wake_sub = node.create_subscription(
+                Empty, topic, interrupt.guard(node.context, lambda _msg: self._poll(),
+                                              'subscription'), qos)
+            self.wake_pub = node.create_publisher(Empty, topic, qos)
+            self.timer = create_timer(node, TAKEOVER_FALLBACK_S, self._poll)
             threading.Thread(target=self._wait_signal, name='standby-sigwait',
                              daemon=True).start()
         else:
             signal.signal(signal.SIGUSR1, ask_takeover)
-        from .common import create_timer
-        self.timer = create_timer(node, TAKEOVER_POLL_S, self._poll)
+            self.timer = create_timer(node, TAKEOVER_POLL_S, self._poll)
 
-    @staticmethod
-    def _wait_signal() -> None:
+    def _wait_signal(self) -> None:
         signal.sigwait({signal.SIGUSR1})
         ask_takeover()
+        try:
+            from std_msgs.msg import Empty
+            self.wake_pub.publish(Empty())      # wakes the executor: _poll takes over
+        except Exception:  # noqa: BLE001 - shut down meanwhile: the fallback timer looks
+            pass
 
     def park(self, sub) -> None:
         """Take ``sub`` out of the executor's sight until the takeover (standby_subscription)."""
