@@ -18,7 +18,9 @@ to the node's log and ends with ``os._exit``.
 Protocol (JSON lines; stdin from the launcher, stdout to it):
 ``{"start": NAME, "argv": [...], "log": PATH}`` -> ``{"pid": PID, "name": NAME}``;
 the zygote reaps its children and reports ``{"exit": PID, "code": CODE}`` (CODE < 0:
-killed by signal -CODE, as subprocess does). End of stdin ends the zygote.
+killed by signal -CODE, as subprocess does) as soon as one ends: SIGCHLD wakes its
+wait (``signal.set_wakeup_fd`` on a pipe it waits on beside stdin; it used to look
+every 20 ms, 50 wakes a second through a whole run). End of stdin ends the zygote.
 """
 from __future__ import annotations
 
@@ -81,6 +83,9 @@ def _child(name: str, argv: List[str], log: str) -> None:
         sys.stdin = open(0)
         sys.stdout = open(1, 'w', buffering=1)
         sys.stderr = open(2, 'w', buffering=1)
+        signal.set_wakeup_fd(-1)            # the zygote's SIGCHLD pipe (main) is not ours
+        for wake_fd in _WAKE_FDS:
+            os.close(wake_fd)
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
             signal.signal(sig, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -103,6 +108,13 @@ def _child(name: str, argv: List[str], log: str) -> None:
             os._exit(code)
 
 
+#: the zygote's SIGCHLD wake pipe (read end, write end), closed in its children
+_WAKE_FDS: List[int] = []
+
+#: the longest wait between two looks for exited children (a lost wake is still seen)
+REAP_MAX_S = 1.0
+
+
 def _send(obj) -> None:
     sys.stdout.write(json.dumps(obj) + '\n')
     sys.stdout.flush()
@@ -118,6 +130,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     _send({'ready': True, 'warm_s': time.monotonic() - t0, 'threads': _threads()})
     children: Dict[int, str] = {}
     buf = b''
+    wake_r, wake_w = os.pipe()
+    os.set_blocking(wake_r, False)
+    os.set_blocking(wake_w, False)
+    _WAKE_FDS[:] = [wake_r, wake_w]
+    signal.signal(signal.SIGCHLD, lambda signum, frame: None)   # a handler: the fd is written
+    signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
     while True:
         for pid in list(children):
             try:
@@ -129,8 +147,14 @@ def main(argv: Optional[List[str]] = None) -> int:
                 code = -os.WTERMSIG(status) if os.WIFSIGNALED(status) else \
                     os.WEXITSTATUS(status)
                 _send({'exit': pid, 'code': code})
-        ready, _, _ = select.select([0], [], [], 0.02)
-        if not ready:
+        ready, _, _ = select.select([0, wake_r], [], [], REAP_MAX_S)
+        if wake_r in ready:
+            try:
+                while os.read(wake_r, 512):
+                    pass
+            except BlockingIOError:
+                pass
+        if 0 not in ready:
             continue
         chunk = os.read(0, 65536)
         if not chunk:

@@ -203,6 +203,26 @@ def test_a_dormant_standby_is_not_woken_at_the_control_rate(tmp_path, domain_id,
     assert wakes < 60, f"the dormant standby's main thread woke {wakes} times in 2 s"
 
 
+def test_the_zygote_sleeps_while_idle_and_reports_a_killed_child(tmp_path, domain_id,
+                                                                 compiled_kernels):
+    """The zygote waits on stdin and its SIGCHLD pipe: no look every 20 ms; exits reported."""
+    from ftc_ros.zygote import Zygote, ForkedNode
+    z = Zygote(KAMALI, dict(os.environ), tmp_path / 'zygote.log')
+    try:
+        w0 = _main_thread_wakes(z.proc.pid)
+        time.sleep(1.0)
+        idle = _main_thread_wakes(z.proc.pid) - w0
+        child = z.start('reference_model', ['reference_model', '--ros-args', '--params-file',
+                                            str(KAMALI)], tmp_path / 'child.log')
+        assert isinstance(child, ForkedNode)
+        os.kill(child.pid, signal.SIGKILL)
+        msg = z._wait(lambda m: m.get('exit') == child.pid, 10.0)
+        assert msg['code'] == -signal.SIGKILL and child.poll() == -signal.SIGKILL
+    finally:
+        z.close()
+    assert idle < 10, f'the idle zygote woke {idle} times in 1 s'
+
+
 def chaos_kills(seed):
     """(time, node) of the chaos run's kills: the controller twice, the reference once."""
     rng = random.Random(seed)
