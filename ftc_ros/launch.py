@@ -16,7 +16,8 @@ injector serves ``~/inject`` only with ``--set graph.allow_remote_inject=true``,
 so ``inject`` is refused before any node starts without it.
 
 The launcher itself watches the run on /diagnostics (the plant's step and
-status, a controller error), polled every POLL_S: a subscriber to plant/state
+status, a controller error), polled every POLL_S (a node's death ends the wait
+at once: :func:`wait_any_exit`): a subscriber to plant/state
 would make the nodes hand every step's messages to the middleware for it. With
 ``priority`` (or FTC_ROS_PRIORITY) ``nice`` or ``fifo`` the control chain's
 processes get a higher scheduling priority once every node is ready (off by
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -147,6 +149,33 @@ def graph_env(domain_id: int) -> Dict[str, str]:
     localhost_default(env)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
+
+
+def wait_any_exit(procs, timeout: float) -> None:
+    """Sleep up to ``timeout`` s, less if one of ``procs`` still running ends meanwhile.
+
+    ``procs``: subprocess.Popen or zygote.ForkedNode objects (``pid``, ``poll()``). Waits
+    on each running one's pidfd (``os.pidfd_open``: readable once it exits, a child of
+    this process or not), so the run loop sees a node's death at once, not up to
+    POLL_S later (a restart then starts that much sooner); a plain sleep where pidfds
+    are not available.
+    """
+    fds: List[int] = []
+    try:
+        for p in procs:
+            if p.poll() is None:
+                fds.append(os.pidfd_open(p.pid))
+        if fds:
+            select.select(fds, [], [], timeout)
+        else:
+            time.sleep(timeout)
+    except ProcessLookupError:
+        pass                            # gone between poll() and pidfd_open: look now
+    except (AttributeError, OSError):   # no pidfd_open (not Linux >= 5.3, Python < 3.9)
+        time.sleep(timeout)
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 class Graph:
@@ -688,7 +717,7 @@ def run_graph(scn, out: Path, mode: str = 'lockstep', domain_id: Optional[int] =
         bar = Progress(steps_for(scn.duration, scn.dt_ns), scn.dt,
                        desc=f'{mode}{" composed" if compose else ""}')
         while state['end'] is None and not state['ctrl_error']:
-            time.sleep(POLL_S)
+            wait_any_exit(list(graph.procs.values()), POLL_S)    # a death ends the wait
             poll()
             if state['last'] is not None:
                 bar.update(state['last'])

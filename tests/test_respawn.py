@@ -149,6 +149,25 @@ def test_bad_respawn_options_are_refused(args, why, tmp_path):
     assert not (tmp_path / 'x').exists()
 
 
+def start_respawn_run(out, domain_id, sets, extra=()):
+    """``ftc-ros run --mode realtime --respawn`` in a child process, once its plant started."""
+    cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
+           '--out', str(out), '--no-baselines', '--domain-id', str(domain_id), '--respawn',
+           *extra, *[a for s in sets for a in ('--set', s)]]
+    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        log = out / 'logs' / 'plant_sim.log'
+        deadline = time.monotonic() + 120
+        while 'start' not in (log.read_text() if log.exists() else '') and \
+                time.monotonic() < deadline and run.poll() is None:
+            time.sleep(0.02)
+    except BaseException:
+        run.kill()
+        run.wait()
+        raise
+    return run
+
+
 def _children(pid):
     out = []
     for tid in os.listdir(f'/proc/{pid}/task'):
@@ -174,17 +193,10 @@ def test_a_dormant_standby_is_not_woken_at_the_control_rate(tmp_path, domain_id,
     a second; over 2 s of the run (400 steps) it must now wake less than 60 times.
     """
     out = tmp_path / 'run'
-    cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
-           '--out', str(out), '--no-baselines', '--domain-id', str(domain_id), '--respawn',
-           '--respawn-nodes', 'adaptive_controller', '--respawn-standbys', '1']
-    cmd += [a for s in CHAOS_SETS[1:] + ['scenario.duration=8.0'] for a in ('--set', s)]
-    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = start_respawn_run(out, domain_id, CHAOS_SETS[1:] + ['scenario.duration=8.0'],
+                            ['--respawn-nodes', 'adaptive_controller',
+                             '--respawn-standbys', '1'])
     try:
-        log = out / 'logs' / 'plant_sim.log'
-        deadline = time.monotonic() + 120
-        while 'start' not in (log.read_text() if log.exists() else '') and \
-                time.monotonic() < deadline and run.poll() is None:
-            time.sleep(0.02)
         zygotes = [c for c in _children(run.pid)
                    if b'ftc_ros.zygote' in open(f'/proc/{c}/cmdline', 'rb').read()]
         assert len(zygotes) == 1, zygotes
@@ -223,6 +235,27 @@ def test_the_zygote_sleeps_while_idle_and_reports_a_killed_child(tmp_path, domai
     assert idle < 10, f'the idle zygote woke {idle} times in 1 s'
 
 
+def test_the_run_loop_wait_ends_when_a_node_process_ends():
+    """wait_any_exit: a process that ends cuts the wait short; one already ended does not."""
+    from ftc_ros.launch import wait_any_exit
+    done = subprocess.Popen([sys.executable, '-c', 'pass'])
+    done.wait()
+    quick = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(0.3)'])
+    try:
+        t0 = time.monotonic()
+        wait_any_exit([done, quick], 30.0)
+        waited = time.monotonic() - t0
+        assert quick.wait(5.0) == 0
+        # it ended with the 0.3 s process, not at once for the one that had ended before
+        assert 0.3 <= waited < 20.0, waited
+        t0 = time.monotonic()
+        wait_any_exit([done, quick], 0.2)      # nothing left running: a plain sleep
+        assert time.monotonic() - t0 >= 0.2
+    finally:
+        quick.kill()
+        quick.wait()
+
+
 def chaos_kills(seed):
     """(time, node) of the chaos run's kills: the controller twice, the reference once."""
     rng = random.Random(seed)
@@ -235,17 +268,9 @@ def run_chaos(out, domain_id, seed=CHAOS_SEED):
     """The chaos run: ftc-ros run --respawn, with SIGKILLs at the seeded times."""
     from ftc_ros.shm import fastdds_files, stale_fastdds_files
     shm_before = fastdds_files()
-    cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
-           '--out', str(out), '--no-baselines', '--domain-id', str(domain_id), '--respawn']
-    cmd += [a for s in CHAOS_SETS for a in ('--set', s)]
-    run = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    run = start_respawn_run(out, domain_id, CHAOS_SETS)
     kills = []
     try:
-        log = out / 'logs' / 'plant_sim.log'
-        deadline = time.monotonic() + 120
-        while 'start' not in (log.read_text() if log.exists() else '') and \
-                time.monotonic() < deadline and run.poll() is None:
-            time.sleep(0.02)
         t0 = time.monotonic()
         for t_kill, node in chaos_kills(seed):
             while time.monotonic() - t0 < t_kill and run.poll() is None:
