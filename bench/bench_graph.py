@@ -571,16 +571,13 @@ def main(argv=None) -> int:
                 i += 1
                 print_realtime(fig)
                 rts.append(fig)
+        sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
+                f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
         if args.respawn and args.compose != 'on':
-            sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
-                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
             fig = run_once('rt200', sets, 'realtime', i, args.keep, False, respawn=True)
             i += 1
-            print_realtime(fig)
-            rts.append(fig)
+            print_realtime(fig)         # not a floor: kept out of rts
         if not args.no_stress and args.compose != 'on':
-            sets = [f'scenario.dt={1.0 / 200:g}', f'scenario.duration={dur}',
-                    f'failures.times=[{dur / 3:g}, {2 * dur / 3:g}]', RT_GAMMA]
             for gp, busy in (({'graph.state_drop': 0.2, 'graph.seed': 7}, False), (None, True)):
                 fig = run_once('rt200', sets, 'realtime', i, args.keep, False, gp, busy)
                 i += 1
