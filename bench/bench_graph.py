@@ -184,15 +184,15 @@ def children(pid: int) -> List[int]:
     return out
 
 
-def spare_processes() -> Dict[str, int]:
-    """The respawn processes of a run of this process: its zygote and the standbys.
+def spare_processes(launcher: Optional[int] = None) -> Dict[str, int]:
+    """The respawn processes of a run: its zygote and the standbys.
 
-    ``{'(zygote)': pid, '(standby NODE PID)': pid, ...}``: the zygote is the child
-    running ``ftc_ros.zygote``, the standbys are its children, each named by the log
-    its standard output goes to (``logs/NODE.log``).
+    ``{'(zygote)': pid, '(standby NODE PID)': pid, ...}``: the zygote is the child of
+    the launcher (default: this process) running ``ftc_ros.zygote``, the standbys are its
+    children, each named by the log its standard output goes to (``logs/NODE.log``).
     """
     out: Dict[str, int] = {}
-    for pid in children(os.getpid()):
+    for pid in children(os.getpid() if launcher is None else launcher):
         try:
             cmd = Path(f'/proc/{pid}/cmdline').read_bytes().split(b'\0')
         except OSError:
@@ -264,23 +264,12 @@ class CpuMonitor(threading.Thread):
                 self.plant_pid = by_node.get('plant_sim')
             time.sleep(0.02)
         while not self.stop_flag.is_set():
-            alive = 0
-            for name, pid in self.pids.items():
-                c = proc_cpu(pid)
-                if c is not None:
-                    self.last[name] = c
-                    alive += 1
-            for name, pid in self.spares.items():
-                c = proc_cpu(pid)
-                if c is not None:
-                    self.last[name] = c
+            alive = self._sample(self.pids)
+            self._sample(self.spares)
             if self.t_start is None:
                 if _logged(logs, _START_LINE):
                     self.spares = spare_processes()
-                    for name, pid in self.spares.items():
-                        c = proc_cpu(pid)
-                        if c is not None:
-                            self.last[name] = c
+                    self._sample(self.spares)
                     self.t_start = time.monotonic()
                     self.at_start = dict(self.last)
                     self.wakes_start = self._wakes()
@@ -296,6 +285,16 @@ class CpuMonitor(threading.Thread):
             if alive == 0:
                 break
             time.sleep(self.period)
+
+    def _sample(self, procs: Dict[str, int]) -> int:
+        """Each process's CPU so far into ``last``; how many still live."""
+        alive = 0
+        for name, pid in procs.items():
+            c = proc_cpu(pid)
+            if c is not None:
+                self.last[name] = c
+                alive += 1
+        return alive
 
     def _wakes(self) -> Dict[str, int]:
         out = {}

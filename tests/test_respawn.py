@@ -20,6 +20,7 @@ divergence). The runs since: docs/architecture.md.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -27,6 +28,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -34,6 +36,9 @@ import pytest
 from conftest import KAMALI, kill_run_leftovers, node_exe
 from test_bag import read_rosbags
 from test_graph import ftc_ros
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'bench'))
+from bench_graph import spare_processes  # noqa: E402
 
 ROLES = ('adaptive_controller', 'reference_model', 'failure_injector')
 #: a lockstep run: checkpoints every 100 steps, the node dies at step DIE_AT
@@ -149,8 +154,12 @@ def test_bad_respawn_options_are_refused(args, why, tmp_path):
     assert not (tmp_path / 'x').exists()
 
 
-def start_respawn_run(out, domain_id, sets, extra=()):
-    """``ftc-ros run --mode realtime --respawn`` in a child process, once its plant started."""
+@contextlib.contextmanager
+def respawn_run(out, domain_id, sets, extra=()):
+    """``ftc-ros run --mode realtime --respawn`` in a child process, from its plant's start.
+
+    On the way out the run is killed if it still runs, and so is what is left of it.
+    """
     cmd = [sys.executable, '-m', 'ftc_ros.cli', 'run', str(KAMALI), '--mode', 'realtime',
            '--out', str(out), '--no-baselines', '--domain-id', str(domain_id), '--respawn',
            *extra, *[a for s in sets for a in ('--set', s)]]
@@ -161,19 +170,12 @@ def start_respawn_run(out, domain_id, sets, extra=()):
         while 'start' not in (log.read_text() if log.exists() else '') and \
                 time.monotonic() < deadline and run.poll() is None:
             time.sleep(0.02)
-    except BaseException:
-        run.kill()
-        run.wait()
-        raise
-    return run
-
-
-def _children(pid):
-    out = []
-    for tid in os.listdir(f'/proc/{pid}/task'):
-        with open(f'/proc/{pid}/task/{tid}/children') as fh:
-            out += [int(c) for c in fh.read().split()]
-    return out
+        yield run
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        kill_run_leftovers(out)
 
 
 def _main_thread_wakes(pid):
@@ -193,24 +195,16 @@ def test_a_dormant_standby_is_not_woken_at_the_control_rate(tmp_path, domain_id,
     a second; over 2 s of the run (400 steps) it must now wake less than 60 times.
     """
     out = tmp_path / 'run'
-    run = start_respawn_run(out, domain_id, CHAOS_SETS[1:] + ['scenario.duration=8.0'],
-                            ['--respawn-nodes', 'adaptive_controller',
-                             '--respawn-standbys', '1'])
-    try:
-        zygotes = [c for c in _children(run.pid)
-                   if b'ftc_ros.zygote' in open(f'/proc/{c}/cmdline', 'rb').read()]
-        assert len(zygotes) == 1, zygotes
-        (standby,) = _children(zygotes[0])
-        assert os.readlink(f'/proc/{standby}/fd/1').endswith('adaptive_controller.log')
+    with respawn_run(out, domain_id, CHAOS_SETS[1:] + ['scenario.duration=8.0'],
+                     ['--respawn-nodes', 'adaptive_controller',
+                      '--respawn-standbys', '1']) as run:
+        spares = spare_processes(run.pid)       # the zygote and its children, named by log
+        (standby,) = [pid for name, pid in spares.items() if name.startswith('(standby')]
+        assert set(spares) == {'(zygote)', f'(standby adaptive_controller {standby})'}, spares
         w0 = _main_thread_wakes(standby)
         time.sleep(2.0)
         wakes = _main_thread_wakes(standby) - w0
         text, _ = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        kill_run_leftovers(out)
     assert run.returncode == 0, text
     assert wakes < 60, f"the dormant standby's main thread woke {wakes} times in 2 s"
 
@@ -268,9 +262,8 @@ def run_chaos(out, domain_id, seed=CHAOS_SEED):
     """The chaos run: ftc-ros run --respawn, with SIGKILLs at the seeded times."""
     from ftc_ros.shm import fastdds_files, stale_fastdds_files
     shm_before = fastdds_files()
-    run = start_respawn_run(out, domain_id, CHAOS_SETS)
     kills = []
-    try:
+    with respawn_run(out, domain_id, CHAOS_SETS) as run:
         t0 = time.monotonic()
         for t_kill, node in chaos_kills(seed):
             while time.monotonic() - t0 < t_kill and run.poll() is None:
@@ -279,11 +272,6 @@ def run_chaos(out, domain_id, seed=CHAOS_SEED):
             os.kill(pid, signal.SIGKILL)
             kills.append((time.monotonic() - t0, node, pid))
         text, _ = run.communicate(timeout=240)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        kill_run_leftovers(out)
     # what is left in /dev/shm: nothing of this run's processes
     new_stale = set(stale_fastdds_files(after_run=domain_id)) & (fastdds_files() - shm_before)
     return run.returncode, text, kills, new_stale

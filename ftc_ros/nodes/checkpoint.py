@@ -241,9 +241,9 @@ class Standby:
         #: subscriptions out of the executor's sight while dormant (standby_subscription)
         self.parked: list = []
         from .common import create_timer
-        self.wake_pub = None
         if signal.SIGUSR1 in signal.pthread_sigmask(signal.SIG_BLOCK, []):
             from std_msgs.msg import Empty
+            self.wake_msg = Empty()
             topic = f'/_ftc_standby_{os.getpid()}/takeover'
             qos = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
@@ -263,8 +263,7 @@ class Standby:
         signal.sigwait({signal.SIGUSR1})
         ask_takeover()
         try:
-            from std_msgs.msg import Empty
-            self.wake_pub.publish(Empty())      # wakes the executor: _poll takes over
+            self.wake_pub.publish(self.wake_msg)    # wakes the executor: _poll takes over
         except Exception:  # noqa: BLE001 - shut down meanwhile: the fallback timer looks
             pass
 
